@@ -1,0 +1,308 @@
+"""The env contract shared by the MJX pixel environments.
+
+A :class:`PixelEnv` is a ``brax.envs.base.Env``: ``reset(key) -> State`` and ``step(state, action) -> State`` are
+pure, jittable and vmappable. One ``step`` is one decision of the original code (spec 2.2): the action is applied for
+``action_repeat`` physics steps of 0.0165 s (each ``substeps`` MJX steps), a 96x96 frame is rendered after repeats
+2, 3 and 4, each is resized to 64x64 as OpenCV's cubic resize does, and the three are stacked oldest first into
+``obs['pixels']: uint8[9, 64, 64]``. At reset the reset frame is repeated three times.
+
+``state.obs`` is a dict: ``pixels``, ``ground_truth``, ``time`` (decisions taken in this episode) and, where the env
+has one, ``position``. ``state.info`` holds the counters (``steps``, ``horizon``, ``score``, ``nan_resets``, ...),
+the agent's key and ``last_obs``: the observation the step produced before an automatic reset replaced it (equal to
+``obs`` on every other step), which is what a learner must use as o_{t+1} when ``done``, and ``last``: the
+episode counters before that reset (the finished episode's length, score and return when ``done``).
+
+Finished agents (time limit, NaN state, and in task mode the env's own termination) are reset inside ``step``. For
+batches use :class:`envs_mjx.wrappers.VecEnv`, which resets only when some agent is done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from envs_mjx import render as rnd
+from envs_mjx.resize import resize_cubic_uint8
+
+MODES = ("srl", "task")
+PHYSICS_DT = 0.0165  # spec 2.2: one physics step of the original
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Options every env takes; ``envs_mjx.make(name, key=value)`` overrides them by name."""
+
+    mode: str = "srl"  # 'srl': reward-free pretraining, fixed initial state; 'task': the RL task
+    action_repeat: int = 4  # spec 2.2
+    n_stack: int = 3  # frames after repeats 2, 3, 4
+    render_size: int = 96  # spec 2.3: rendered at 96x96 ...
+    image_size: int = 64  # ... then resized to 64x64 (cubic)
+    substeps: int = 1  # MJX steps per physics step of 0.0165 s
+    srl_horizon: int = 500  # spec 3.1: episodes of 500..531 decisions in srl mode
+    srl_stagger: int = 31  # VecEnv spreads horizons over srl_horizon + [0, srl_stagger]
+    task_horizon: int = 250  # spec 2.4: 1000 physics steps = 250 decisions
+    terminate_on_fall: bool = True  # task mode only: the env's own termination (cheetah's alive rule)
+    check_actions: bool = True  # raise on actions outside [-1, 1] (a host callback inside jit)
+    solver_iterations: int = 0  # > 0 overrides the model's <option iterations>
+    ls_iterations: int = 0  # > 0 overrides the model's <option ls_iterations>
+    fovy: float = 60.0  # spec 2.3
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; valid modes: {list(MODES)}")
+        if self.action_repeat < self.n_stack or self.n_stack < 1:
+            raise ValueError(f"need 1 <= n_stack ({self.n_stack}) <= action_repeat ({self.action_repeat})")
+        for k in ("substeps", "render_size", "image_size", "srl_horizon", "task_horizon"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"{k} must be >= 1, got {getattr(self, k)}")
+
+    @property
+    def horizon(self) -> int:
+        return self.srl_horizon if self.mode == "srl" else self.task_horizon
+
+
+def asset_path(name: str) -> str:
+    return os.path.join(os.path.dirname(__file__), "assets", name)
+
+
+def _check_range(action: np.ndarray) -> None:
+    a = np.asarray(action)
+    if not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0):
+        bad = a[~np.isfinite(a) | (np.abs(a) > 1.0)]
+        raise ValueError(f"actions must lie in [-1, 1]; got values {bad.ravel()[:8].tolist()}")
+
+
+class PixelEnv(Env):
+    """Base class: subclasses give the model file, the initial state, rewards and the state observations."""
+
+    xml: ClassVar[str]
+    track_body: ClassVar[str]  # the camera follows this body in x and y (spec 2.3)
+    config_cls: ClassVar[type[EnvConfig]] = EnvConfig
+    score_is_progress: ClassVar[bool] = False  # info['score']: accumulated progress (True) or the return
+
+    def __init__(self, config: EnvConfig):
+        self.config = config
+        mj = mujoco.MjModel.from_xml_path(asset_path(self.xml))
+        mj.opt.timestep = PHYSICS_DT / config.substeps
+        if config.solver_iterations > 0:
+            mj.opt.iterations = config.solver_iterations
+        if config.ls_iterations > 0:
+            mj.opt.ls_iterations = config.ls_iterations
+        self.mj_model = mj
+        self.model = mjx.put_model(mj, impl="jax")
+        data0 = mujoco.MjData(mj)
+        mujoco.mj_forward(mj, data0)
+        self._cam_id = 0
+        self._track_id = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, self.track_body)
+        self._track_xpos0 = np.asarray(data0.xpos[self._track_id], np.float32)
+        self._cam_pos0 = np.asarray(data0.cam_xpos[self._cam_id], np.float32)
+        self._cam_mat0 = np.asarray(data0.cam_xmat[self._cam_id].reshape(3, 3), np.float32)
+        self.scene = rnd.make_scene(mj)
+        self._rays = rnd.camera_rays(config.render_size, config.render_size, config.fovy)
+        self._qpos0 = np.asarray(mj.qpos0, np.float32)
+
+    # ----------------------------------------------------------------------------------------------- subclass hooks
+    def init_qpos_qvel(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Initial (qpos, qvel) for the config's mode."""
+        raise NotImplementedError
+
+    def physics_reward(self, before: mjx.Data, after: mjx.Data, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Reward of one physics step of the original, and its progress term (0 where the env has none)."""
+        raise NotImplementedError
+
+    def state_obs(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """``ground_truth`` (and ``position`` where defined) of the current state."""
+        raise NotImplementedError
+
+    def terminated(self, data: mjx.Data) -> jax.Array:
+        """The env's own termination in task mode (bool scalar); False by default."""
+        return jnp.zeros((), bool)
+
+    # --------------------------------------------------------------------------------------------------- properties
+    @property
+    def action_size(self) -> int:
+        return int(self.mj_model.nu)
+
+    @property
+    def observation_size(self) -> dict[str, tuple[int, ...]]:
+        c = self.config
+        sizes = {"pixels": (3 * c.n_stack, c.image_size, c.image_size), "time": (1,)}
+        data = mjx.make_data(self.model, impl="jax")
+        sizes.update({k: tuple(v.shape) for k, v in jax.eval_shape(self.state_obs, data).items()})
+        return sizes
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        """Seconds per decision."""
+        return PHYSICS_DT * self.config.action_repeat
+
+    # ------------------------------------------------------------------------------------------------------ physics
+    def _physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        """One physics step of the original (0.0165 s), then kinematics so positions match the new state."""
+        data = data.replace(ctrl=ctrl)
+
+        def sub(d, _):
+            return mjx.step(self.model, d), None
+
+        data, _ = jax.lax.scan(sub, data, None, length=self.config.substeps)
+        return mjx.kinematics(self.model, data)
+
+    def _init_data(self, key: jax.Array) -> mjx.Data:
+        qpos, qvel = self.init_qpos_qvel(key)
+        data = mjx.make_data(self.model, impl="jax").replace(qpos=qpos, qvel=qvel)
+        return mjx.forward(self.model, data)
+
+    # ------------------------------------------------------------------------------------------------------ pixels
+    def camera(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """Camera position and frame: the model's camera moved with the tracked body in x and y (spec 2.3)."""
+        shift = (data.xpos[self._track_id] - self._track_xpos0) * jnp.array([1.0, 1.0, 0.0])
+        return self._cam_pos0 + shift, jnp.asarray(self._cam_mat0)
+
+    def render_full(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """Full-size frame: uint8[R, R, 3] and the geom-id image int32[R, R]."""
+        pos, mat = self.camera(data)
+        return rnd.render(self.scene, self._rays, data.geom_xpos, data.geom_xmat, pos, mat)
+
+    def render(self, data: mjx.Data) -> jax.Array:
+        """Observation frame uint8[64, 64, 3]: rendered at 96x96, resized as cv2.INTER_CUBIC (spec 1.3, 13)."""
+        rgb, _ = self.render_full(data)
+        size = self.config.image_size
+        if size == self.config.render_size:
+            return rgb
+        return resize_cubic_uint8(rgb, (size, size))
+
+    @staticmethod
+    def _stack(frames: jax.Array) -> jax.Array:
+        """uint8[n, H, W, 3] -> uint8[3n, H, W], oldest first."""
+        n, h, w, _ = frames.shape
+        return frames.transpose(0, 3, 1, 2).reshape(3 * n, h, w)
+
+    # ------------------------------------------------------------------------------------------------ observations
+    def _obs(self, data: mjx.Data, pixels: jax.Array, steps: jax.Array) -> dict[str, jax.Array]:
+        obs = {k: jnp.asarray(v, jnp.float32) for k, v in self.state_obs(data).items()}
+        obs["pixels"] = pixels
+        obs["time"] = steps.astype(jnp.float32)[None]
+        return obs
+
+    # ------------------------------------------------------------------------------------------------------- reset
+    def reset(self, rng: jax.Array) -> State:
+        """A new episode. ``rng``: a PRNG key; the returned state carries its own key for later auto-resets."""
+        key, init_key = jax.random.split(rng)
+        return self._fresh_state(key, init_key, jnp.int32(self.config.horizon), jnp.int32(0))
+
+    def _fresh_state(self, key: jax.Array, init_key: jax.Array, horizon: jax.Array, nan_resets: jax.Array) -> State:
+        data = self._init_data(init_key)
+        frame = self.render(data)
+        pixels = self._stack(jnp.broadcast_to(frame, (self.config.n_stack,) + frame.shape))
+        obs = self._obs(data, pixels, jnp.int32(0))
+        zero = jnp.zeros((), jnp.float32)
+        info = {
+            "rng": key,
+            "steps": jnp.int32(0),  # decisions in the current episode
+            "horizon": horizon,
+            "score": zero,  # accumulated as the original scores the task (return, or progress for the cheetah)
+            "episode_return": zero,
+            "truncation": zero,  # 1 when done came from the time limit
+            "nan": zero,  # 1 when the state went NaN at this step (and was reset)
+            "nan_resets": nan_resets,  # NaN states reset so far
+            "last_obs": obs,  # the observation this step produced, before an automatic reset
+            "last": {"steps": jnp.int32(0), "score": zero, "episode_return": zero},  # ditto, the counters
+        }
+        return State(pipeline_state=data, obs=obs, reward=zero, done=zero, metrics={}, info=info)
+
+    def _reset_done(self, state: State) -> State:
+        """The state after ``step`` replaced a finished episode by a fresh one (``last_obs`` keeps the old obs)."""
+        key, init_key = jax.random.split(state.info["rng"])
+        new = self._fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"])
+        info = dict(new.info)
+        for k in ("last_obs", "last", "truncation", "nan"):  # what the finished episode ended with
+            info[k] = state.info[k]
+        return new.replace(info=info, reward=state.reward, done=state.done)
+
+    # -------------------------------------------------------------------------------------------------------- step
+    def check_action(self, action: jax.Array, batch_shape: tuple[int, ...] = ()) -> jax.Array:
+        """Raises on a wrong shape (at trace time) or, with ``check_actions``, on values outside [-1, 1]."""
+        want = batch_shape + (self.action_size,)
+        if tuple(np.shape(action)) != want:
+            raise ValueError(f"action has shape {tuple(np.shape(action))}; expected {want} "
+                             f"(action_size={self.action_size})")
+        if self.config.check_actions:
+            if isinstance(action, jax.core.Tracer):
+                jax.debug.callback(_check_range, action)
+            else:
+                _check_range(np.asarray(action))
+        return jnp.asarray(action, jnp.float32)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One decision (action repeat + frame stack), with an automatic reset of a finished episode."""
+        action = self.check_action(action)
+        state = self._step(state, action)
+        return jax.lax.cond(state.done > 0, self._reset_done, lambda s: s, state)
+
+    def _step(self, state: State, action: jax.Array) -> State:
+        """One decision without the reset: ``done`` says whether the episode ended (time, NaN, termination)."""
+        cfg = self.config
+        ctrl = jnp.clip(action, -1.0, 1.0)
+
+        def physics(data):
+            new = self._physics_step(data, ctrl)
+            reward, progress = self.physics_reward(data, new, ctrl)
+            return new, reward, progress
+
+        data, _, prog = physics(state.pipeline_state)  # the frames of the first repeats are discarded
+        progress = prog
+        for _ in range(cfg.action_repeat - cfg.n_stack - 1):
+            data, _, prog = physics(data)
+            progress += prog
+
+        def stacked(data, _):
+            data, reward, prog = physics(data)
+            return data, (self.render(data), reward, prog)
+
+        data, (frames, rewards, progs) = jax.lax.scan(stacked, data, None, length=cfg.n_stack)
+        progress += progs.sum()
+        reward = cfg.action_repeat * rewards[-1]  # spec 2.4: 4 x the last physics step's reward
+
+        bad = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
+        reward = jnp.where(bad, 0.0, reward)
+        progress = jnp.where(bad, 0.0, progress)
+        steps = state.info["steps"] + 1
+        timeout = steps >= state.info["horizon"]
+        done = timeout | bad
+        if cfg.mode == "task" and cfg.terminate_on_fall:
+            done |= self.terminated(data)
+        obs = self._obs(data, self._stack(frames), steps)
+        # a NaN state never leaks: its state observations are zeroed, its frames replaced by the previous ones
+        obs = {k: jnp.where(bad, state.obs[k] if k == "pixels" else jnp.zeros_like(v), v) for k, v in obs.items()}
+        info = dict(state.info)
+        info.update(
+            steps=steps,
+            score=state.info["score"] + (progress if self.score_is_progress else reward),
+            episode_return=state.info["episode_return"] + reward,
+            truncation=(timeout & ~bad).astype(jnp.float32),
+            nan=bad.astype(jnp.float32),
+            nan_resets=state.info["nan_resets"] + bad.astype(jnp.int32),
+            last_obs=obs,
+        )
+        info["last"] = {k: info[k] for k in ("steps", "score", "episode_return")}
+        return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
+                             done=done.astype(jnp.float32), info=info)
+
+
+@functools.lru_cache(maxsize=None)
+def config_fields(cls: type[EnvConfig]) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+

@@ -1,0 +1,95 @@
+"""Half-cheetah of XSRL (bullet_envs' HalfCheetahBulletEnv), spec 2.1-2.6."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs_mjx.base import PHYSICS_DT, EnvConfig, PixelEnv
+
+WALK_TARGET_X = 1000.0  # spec 2.4: walk target (1000, 0)
+ALIVE_Z = (0.3, 2.0)  # spec 2.4: alive = +1 if 0.3 < z_torso < 2.0 else -1
+LEGS = ("bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot")
+
+
+@dataclasses.dataclass(frozen=True)
+class CheetahConfig(EnvConfig):
+    substeps: int = 4  # spec 2.2: 0.0165 s in 4 sub-steps
+
+
+class Cheetah(PixelEnv):
+    """qpos = [rootx, rootz, rooty, bthigh, bshin, bfoot, fthigh, fshin, ffoot]; 6 joint torques."""
+
+    xml = "cheetah.xml"
+    track_body = "torso"  # spec 2.3: the camera tracks the torso x exactly
+    config_cls = CheetahConfig
+    score_is_progress = True  # spec 6.6: the cheetah is scored by its accumulated progress
+
+    def __init__(self, config: EnvConfig):
+        super().__init__(config)
+        mj = self.mj_model
+        self._torso = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, "torso")
+        self._legs = np.array([mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, n) for n in LEGS])
+        jnt = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, n) for n in LEGS]
+        lo, hi = mj.jnt_range[jnt, 0], mj.jnt_range[jnt, 1]
+        self._joint_mid = np.asarray((lo + hi) / 2, np.float32)
+        self._joint_half = np.asarray((hi - lo) / 2, np.float32)
+        self._z0 = float(self._qpos0[1] + mj.body_pos[self._torso][2])  # torso z at reset (spec 2.6 z - z_init)
+
+    def init_qpos_qvel(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        qpos = jnp.asarray(self._qpos0)
+        if self.config.mode == "task":  # spec 2.5: each of the 6 joints U(-0.1, 0.1), zero velocity
+            qpos = qpos.at[3:].add(jax.random.uniform(key, (6,), minval=-0.1, maxval=0.1))
+        return qpos, jnp.zeros(self.mj_model.nv, jnp.float32)
+
+    def _body_xy(self, data: mjx.Data) -> jax.Array:
+        """spec 2.4: the original's body_xyz x/y = mean over its 17 'parts': the 16 PyBullet links of the robot
+        (the 4 root links all sit at the torso origin, every leg body appears twice: its joint link and its body
+        link, both at the body origin) and the floor (at the origin)."""
+        xy = 4 * data.xpos[self._torso, :2] + 2 * data.xpos[self._legs, :2].sum(0)
+        return xy / 17.0
+
+    def physics_reward(self, before: mjx.Data, after: mjx.Data, action: jax.Array):
+        """spec 2.4: alive + progress + electricity cost, progress = potential_t - potential_{t-1} with
+        potential = -dist(body_xy, target) / dt, computed without cancellation."""
+        p0, p1 = self._body_xy(before), self._body_xy(after)
+        # d1 - d0 = (d1^2 - d0^2) / (d1 + d0), d^2 = (X - x)^2 + y^2
+        d0 = jnp.hypot(WALK_TARGET_X - p0[0], p0[1])
+        d1 = jnp.hypot(WALK_TARGET_X - p1[0], p1[1])
+        dd = ((p0[0] - p1[0]) * (2 * WALK_TARGET_X - p0[0] - p1[0]) + (p1[1] - p0[1]) * (p1[1] + p0[1])) / (d0 + d1)
+        progress = -dd / PHYSICS_DT
+        z = after.xpos[self._torso, 2]
+        alive = jnp.where((z > ALIVE_Z[0]) & (z < ALIVE_Z[1]), 1.0, -1.0)
+        electricity = -0.1 * jnp.mean(action * action)
+        return alive + progress + electricity, progress
+
+    def terminated(self, data: mjx.Data) -> jax.Array:
+        """spec 2.4: in RL (doneAlive) the episode ends when alive < 0."""
+        z = data.xpos[self._torso, 2]
+        return ~((z > ALIVE_Z[0]) & (z < ALIVE_Z[1]))
+
+    def state_obs(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """spec 2.6: 18-d ground truth [z - z0, 0.3 v (rotated by -yaw), roll, pitch] + per joint
+        (2 (q - mid) / (hi - lo), 0.1 qdot), clipped to +-5 as pybullet_envs does."""
+        z = data.xpos[self._torso, 2]
+        v = jnp.array([data.qvel[0], 0.0, data.qvel[1]])  # torso origin = its COM; planar, yaw = 0
+        roll, pitch, _ = _rpy(data.xquat[self._torso])
+        q, qd = data.qpos[3:], data.qvel[3:]
+        joints = jnp.stack([(q - self._joint_mid) / self._joint_half, 0.1 * qd], -1).reshape(-1)
+        gt = jnp.concatenate([jnp.stack([z - self._z0]), 0.3 * v, jnp.stack([roll, pitch]), joints])
+        return {"ground_truth": jnp.clip(gt, -5.0, 5.0)}
+
+
+def _rpy(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Roll, pitch, yaw of a (w, x, y, z) quaternion as pybullet.getEulerFromQuaternion computes them."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    sarg = jnp.clip(-2 * (x * z - w * y), -1.0, 1.0)
+    roll = jnp.arctan2(2 * (y * z + w * x), w * w - x * x - y * y + z * z)
+    pitch = jnp.arcsin(sarg)
+    yaw = jnp.arctan2(2 * (x * y + w * z), w * w + x * x - y * y - z * z)
+    return roll, pitch, yaw

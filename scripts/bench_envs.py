@@ -1,0 +1,109 @@
+"""Speed of the MJX pixel environments: full env step, physics alone, renderer alone.
+
+    python scripts/bench_envs.py --batch 1 8 32 128 --json runs/bench_envs_cpu.json     # CPU
+    python scripts/bench_envs.py --batch 1 32 256 1024 4096 --json $OUT/bench_envs.json  # GPU
+
+Rates (all after compilation, median of ``--repeats`` timed calls, each a jitted ``lax.scan`` of ``--steps``
+decisions so that Python dispatch is not measured):
+- ``env``: agent-steps/s of ``VecEnv.step`` (4 physics steps + 3 rendered 96x96 frames + cubic resize to 64x64 +
+  observations and auto-reset), actions checking off as in training;
+- ``physics``: agent-steps/s of the same 4 physics steps alone (what an env without pixels costs);
+- ``render64`` / ``render96``: images/s of the renderer alone at 64x64 and 96x96 on B states of a rollout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs_mjx
+from envs_mjx import render as rnd
+
+
+def timed(fn, *args, repeats: int) -> float:
+    """Median seconds of ``fn(*args)`` after one warm-up (compile) call."""
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def bench_env(name: str, batch: int, steps: int, repeats: int) -> dict[str, float]:
+    venv = envs_mjx.make(name, mode="task", num_envs=batch, check_actions=False)
+    env = venv.env
+    state = jax.jit(venv.reset)(jax.random.PRNGKey(0))
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, env.action_size), minval=-1, maxval=1)
+
+    @jax.jit
+    def env_rollout(state, actions):
+        return jax.lax.scan(lambda s, a: (venv.step(s, a), None), state, actions)[0]
+
+    def decision_physics(data, a):
+        for _ in range(env.config.action_repeat):
+            data = env._physics_step(data, a)
+        return data
+
+    @jax.jit
+    def physics_rollout(data, actions):
+        return jax.lax.scan(lambda d, a: (jax.vmap(decision_physics)(d, a), None), data, actions)[0]
+
+    t_env = timed(env_rollout, state, actions, repeats=repeats)
+    t_phys = timed(physics_rollout, state.pipeline_state, actions, repeats=repeats)
+    out = {"env": batch * steps / t_env, "physics": batch * steps / t_phys}
+
+    # renderer alone, on the states of a short rollout
+    data = env_rollout(state, actions[: min(steps, 4)]).pipeline_state
+    for size in (64, 96):
+        rays = rnd.camera_rays(size, size, env.config.fovy)
+
+        @jax.jit
+        def render_batch(data, rays=rays):
+            def one(d):
+                pos, mat = env.camera(d)
+                return rnd.render(env.scene, rays, d.geom_xpos, d.geom_xmat, pos, mat)[0]
+
+            return jax.vmap(one)(data)
+
+        out[f"render{size}"] = batch / timed(render_batch, data, repeats=repeats)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="*", default=envs_mjx.names(), choices=envs_mjx.names())
+    p.add_argument("--batch", nargs="*", type=int, default=[1, 8, 32, 128])
+    p.add_argument("--steps", type=int, default=10, help="decisions per timed call")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--json", default=None)
+    args = p.parse_args()
+    dev = jax.devices()[0]
+    meta = {"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
+            "mujoco": __import__("mujoco").__version__, "python": platform.python_version(),
+            "machine": platform.machine(), "cpus": __import__("os").cpu_count()}
+    print(json.dumps(meta))
+    rows = []
+    print(f"{'env':9s} {'B':>6s} {'env agent-steps/s':>18s} {'physics':>12s} {'env/physics':>12s} "
+          f"{'render64 img/s':>15s} {'render96 img/s':>15s}")
+    for name in args.envs:
+        for batch in args.batch:
+            r = bench_env(name, batch, args.steps, args.repeats)
+            rows.append({"env": name, "batch": batch, **r})
+            print(f"{name:9s} {batch:6d} {r['env']:18,.0f} {r['physics']:12,.0f} {r['env'] / r['physics']:12.2f} "
+                  f"{r['render64']:15,.0f} {r['render96']:15,.0f}", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"meta": meta, "rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

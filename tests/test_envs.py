@@ -1,0 +1,224 @@
+"""The MJX pixel environments, parameterised over every env (CPU)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs_mjx
+
+NAMES = envs_mjx.names()
+GT_DIM = {"pendulum": 5, "cheetah": 18}
+B = 2
+
+
+@dataclasses.dataclass
+class Compiled:
+    """One env's jitted functions, compiled once per test module."""
+
+    name: str
+    env: envs_mjx.PixelEnv  # srl mode, single agent
+    reset: callable
+    step: callable
+    task_env: envs_mjx.PixelEnv
+    vreset: callable  # jit(vmap(reset)) of the task-mode env
+    vstep: callable
+    vec: envs_mjx.VecEnv  # srl mode, B agents, short staggered horizons
+    vec_reset: callable
+    vec_step: callable
+
+
+@pytest.fixture(scope="module", params=NAMES)
+def c(request) -> Compiled:
+    name = request.param
+    env = envs_mjx.make(name)
+    task = envs_mjx.make(name, mode="task")
+    vec = envs_mjx.make(name, num_envs=B, srl_horizon=3, srl_stagger=2)
+    return Compiled(name, env, jax.jit(env.reset), jax.jit(env.step), task, jax.jit(jax.vmap(task.reset)),
+                    jax.jit(jax.vmap(task.step)), vec, jax.jit(vec.reset), jax.jit(vec.step))
+
+
+def test_names_lists_both_envs():
+    assert {"pendulum", "cheetah"} <= set(envs_mjx.names())
+
+
+def _check_obs(name, obs, batch=()):
+    assert obs["pixels"].shape == batch + (9, 64, 64) and obs["pixels"].dtype == jnp.uint8
+    assert obs["ground_truth"].shape == batch + (GT_DIM[name],) and obs["ground_truth"].dtype == jnp.float32
+    assert obs["time"].shape == batch + (1,)
+    if name == "pendulum":
+        assert obs["position"].shape == batch + (3,)
+    else:
+        assert "position" not in obs
+
+
+def test_single_jit_reset_step_shapes(c):
+    s = c.reset(jax.random.PRNGKey(0))
+    _check_obs(c.name, s.obs)
+    px = np.asarray(s.obs["pixels"])
+    assert np.array_equal(px[0:3], px[3:6]) and np.array_equal(px[3:6], px[6:9]), "reset frame repeated 3 times"
+    s2 = c.step(s, jnp.zeros(c.env.action_size))
+    _check_obs(c.name, s2.obs)
+    assert s2.reward.shape == () and s2.reward.dtype == jnp.float32
+    assert int(s2.info["steps"]) == 1 and float(s2.obs["time"][0]) == 1.0
+    assert c.env.observation_size["pixels"] == (9, 64, 64)
+
+
+def test_srl_mode_is_reward_free_and_fixed_start(c):
+    s = [c.reset(jax.random.PRNGKey(k)) for k in (0, 1)]
+    assert np.array_equal(np.asarray(s[0].obs["pixels"]), np.asarray(s[1].obs["pixels"])), "fixed initial state"
+    assert int(s[0].info["horizon"]) == 500
+
+
+def test_vmap_shapes_and_determinism(c):
+    keys = jax.random.split(jax.random.PRNGKey(3), B)
+    a = jax.random.uniform(jax.random.PRNGKey(4), (B, c.task_env.action_size), minval=-1, maxval=1)
+    runs = []
+    for _ in range(2):
+        s = c.vreset(keys)
+        s = c.vstep(s, a)
+        runs.append(s)
+    _check_obs(c.name, runs[0].obs, (B,))
+    assert runs[0].reward.shape == (B,)
+    for x, y in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(runs[1])):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # task mode: the two agents start from different random states
+    q = np.asarray(runs[0].pipeline_state.qpos)
+    assert not np.allclose(q[0], q[1])
+    assert int(runs[0].info["horizon"][0]) == 250
+
+
+def test_random_rollout_has_no_nan(c):
+    s = c.vreset(jax.random.split(jax.random.PRNGKey(5), B))
+    key = jax.random.PRNGKey(6)
+    for t in range(25):
+        a = jax.random.uniform(jax.random.fold_in(key, t), (B, c.task_env.action_size), minval=-1, maxval=1)
+        s = c.vstep(s, a)
+        for k, v in s.obs.items():
+            assert np.all(np.isfinite(np.asarray(v, np.float32))), k
+        assert np.all(np.isfinite(np.asarray(s.reward)))
+    assert int(np.sum(np.asarray(s.info["nan_resets"]))) == 0
+
+
+def _settle(c, steps):
+    s = c.reset(jax.random.PRNGKey(0))
+    for _ in range(steps):
+        s = c.step(s, jnp.zeros(c.env.action_size))
+    return s
+
+
+def test_frames_change_when_the_body_moves_and_not_otherwise(c):
+    settle = {"pendulum": 1, "cheetah": 150}[c.name]  # the cheetah starts in the air: let it land and settle
+    s = _settle(c, settle)
+    still = c.step(s, jnp.zeros(c.env.action_size))
+    moved_m = np.abs(np.asarray(still.pipeline_state.geom_xpos) - np.asarray(s.pipeline_state.geom_xpos)).max()
+    assert moved_m < 2e-3, moved_m  # (nearly) at rest: MuJoCo's soft contacts still creep a little
+    px0 = np.asarray(s.obs["pixels"][6:9])
+    changed_still = np.mean(np.any(np.asarray(still.obs["pixels"][6:9]) != px0, axis=0))
+    moved = s
+    for _ in range(3):
+        moved = c.step(moved, jnp.ones(c.env.action_size))
+    changed_moved = np.mean(np.any(np.asarray(moved.obs["pixels"][6:9]) != px0, axis=0))
+    assert changed_still < 0.005, changed_still
+    assert changed_moved > 0.02, changed_moved
+    # pixels are a function of the state alone
+    frame_a = np.asarray(jax.jit(c.env.render)(still.pipeline_state))
+    assert np.array_equal(frame_a, np.asarray(still.obs["pixels"][6:9]).transpose(1, 2, 0))
+
+
+def test_vecenv_auto_reset_with_staggered_horizons(c):
+    assert list(c.vec.horizons) == [3, 5]
+    s0 = c.vec_reset(jax.random.PRNGKey(0))
+    s = s0
+    zeros = jnp.zeros((B, c.vec.action_size))
+    dones = []
+    for t in range(5):
+        s = c.vec_step(s, zeros)
+        dones.append(np.asarray(s.done))
+        if t == 2:  # agent 0 finished its 3-decision episode: obs is a fresh reset, last_obs the final frame
+            assert int(s.info["last"]["steps"][0]) == 3 and int(s.info["steps"][0]) == 0
+            np.testing.assert_array_equal(np.asarray(s.obs["pixels"][0]), np.asarray(s0.obs["pixels"][0]))
+            assert float(s.obs["time"][0, 0]) == 0.0 and float(s.info["last_obs"]["time"][0, 0]) == 3.0
+            np.testing.assert_array_equal(np.asarray(s.pipeline_state.qpos[0]), np.asarray(s0.pipeline_state.qpos[0]))
+    dones = np.array(dones)
+    np.testing.assert_array_equal(dones[:, 0], [0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(dones[:, 1], [0, 0, 0, 0, 1])
+    assert float(s.info["truncation"][1]) == 1.0
+
+
+def test_nan_state_is_reset_and_counted(c):
+    s = c.vec_reset(jax.random.PRNGKey(0))
+    qvel = s.pipeline_state.qvel.at[0].set(jnp.nan)
+    s = s.replace(pipeline_state=s.pipeline_state.replace(qvel=qvel))
+    s = c.vec_step(s, jnp.zeros((B, c.vec.action_size)))
+    assert np.asarray(s.done).tolist() == [1.0, 0.0]
+    assert np.asarray(s.info["nan_resets"]).tolist() == [1, 0]
+    assert float(s.info["nan"][0]) == 1.0 and float(s.reward[0]) == 0.0
+    for leaf in jax.tree.leaves((s.obs, s.info["last_obs"], s.pipeline_state.qpos, s.pipeline_state.qvel)):
+        assert np.all(np.isfinite(np.asarray(leaf, np.float32)))
+    assert int(s.info["steps"][0]) == 0 and int(s.info["last"]["steps"][0]) == 1 and float(s.obs["time"][0, 0]) == 0
+
+
+def test_bad_inputs_name_the_value_and_the_choices(c):
+    with pytest.raises(ValueError, match=r"unknown env 'hopper'.*cheetah.*pendulum"):
+        envs_mjx.make("hopper")
+    with pytest.raises(ValueError, match=r"unknown mode 'rl'.*srl.*task"):
+        envs_mjx.make(c.name, mode="rl")
+    with pytest.raises(ValueError, match=r"unknown option.*'substep'.*substeps"):
+        envs_mjx.make(c.name, substep=2)
+    s = c.reset(jax.random.PRNGKey(0))
+    n = c.env.action_size
+    with pytest.raises(ValueError, match=rf"shape \({n + 1},\); expected \({n},\)"):
+        c.step(s, jnp.zeros(n + 1))
+    with pytest.raises(ValueError, match=r"must lie in \[-1, 1\].*2\.0"):
+        c.env.check_action(np.full(n, 2.0, np.float32))
+    with pytest.raises(Exception, match=r"must lie in \[-1, 1\]"):  # inside jit: raised by a host callback
+        jax.block_until_ready(c.step(s, jnp.full(n, 1.5)))
+    with pytest.raises(ValueError, match=r"shape \(3, \d\); expected \(2, \d\)"):
+        c.vec_step(c.vec_reset(jax.random.PRNGKey(0)), jnp.zeros((3, n)))
+
+
+def _pendulum_energy_pump(gt: np.ndarray) -> float:
+    """Energy-pumping swing-up: push the cart against theta_dot * cos(theta) until the pole has the energy of the
+    top, with a weak pull of the cart towards the centre of the rail."""
+    x, xd, cos, sin, thd = gt
+    m, inertia, lc, g = 5.018592, 0.2665395 + 5.018592 * 0.3**2, 0.3, 9.8  # pole mass, inertia at the hinge
+    energy = 0.5 * inertia * thd**2 + m * g * lc * (cos - 1.0)  # 0 at rest on top
+    target = 2.0
+    a = -np.sign(thd * cos) * min(1.0, abs(target - energy)) * np.sign(target - energy) - 0.3 * x - 0.03 * xd
+    return float(np.clip(a, -1, 1))
+
+
+@pytest.mark.parametrize("c", ["pendulum"], indirect=True)
+def test_pendulum_swings_up_with_energy_pumping(c):
+    s = c.reset(jax.random.PRNGKey(0))
+    best = -1.0
+    for t in range(250):
+        a = 1.0 if t == 0 else _pendulum_energy_pump(np.asarray(s.obs["ground_truth"]))
+        s = c.step(s, jnp.array([a], jnp.float32))
+        best = max(best, float(s.obs["ground_truth"][2]))
+    assert best > 0.95, best  # the pole reached the top: the hinge is unlimited and the force strong enough
+
+
+@pytest.mark.parametrize("c", ["cheetah"], indirect=True)
+def test_cheetah_lands_on_its_feet(c):
+    s = _settle(c, 40)  # 2.6 s of zero action
+    data = s.pipeline_state
+    mj = c.env.mj_model
+    import mujoco
+
+    gid = {mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_GEOM, g): g for g in range(mj.ngeom)}
+    z_torso = float(data.xpos[1, 2])
+    gt = np.asarray(s.obs["ground_truth"])
+    pitch = gt[5]
+    # PyBullet (the original's engine, same model) comes to rest at torso z = 0.304 on bfoot, ffoot and fshin;
+    # MJX lands at the same height (it later buckles the back ankle the other way, see README "Parity")
+    assert 0.28 < z_torso < 0.33, z_torso
+    assert abs(pitch) < 0.6, pitch
+    lowest = {n: float(data.geom_xpos[g, 2]) for n, g in gid.items() if n != "floor"}
+    assert min(lowest["bfoot"], lowest["ffoot"]) < min(lowest["torso"], lowest["head"]) - 0.15
+    assert float(s.reward) > 0  # alive
