@@ -1,0 +1,482 @@
+"""Orbax checkpoints of arbitrary JAX pytrees plus a small JSON metadata dict.
+
+Layout of ``directory``::
+
+    <step>/                      committed checkpoint (published by one atomic rename)
+        state/                   an Orbax StandardCheckpointHandler checkpoint of the pytree
+        meta.json                the user metadata dict
+        manifest.json            written last: leaf specs + size/sha256 of every file above
+    .tmp-<step>-<pid>-<hex>/     a save in progress (or killed mid-way): ignored; removed by a later save
+                                 once process <pid> is gone
+
+A step directory counts as committed only if it is named by digits and holds
+``manifest.json``. Because the whole step directory is built under a temporary
+name and renamed into place only once complete, a run killed during ``save``
+leaves the previous checkpoints untouched. ``restore`` re-hashes every file
+listed in the manifest, so truncated / garbled / deleted files are reported as
+corruption (Orbax/TensorStore alone do not detect a garbled data chunk: it is
+restored silently with wrong values).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import uuid
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["CheckpointError", "Checkpointer"]
+
+_FORMAT = "xsrl_jax.checkpoint/1"
+_MANIFEST = "manifest.json"
+_META = "meta.json"
+_STATE = "state"
+_TMP_PREFIX = ".tmp-"
+_TRASH_PREFIX = ".trash-"
+_STEP_RE = re.compile(r"^\d+$")
+_PY_SCALARS = (bool, int, float, complex)
+
+
+class CheckpointError(RuntimeError):
+    """Any failure to save, find, verify or restore a checkpoint."""
+
+
+# ----------------------------------------------------------------------------- leaf specs
+
+
+def _is_key_array(x) -> bool:
+    return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _is_empty(x) -> bool:
+    return not isinstance(x, _PY_SCALARS) and math.prod(getattr(x, "shape", ())) == 0
+
+
+def _leaf_spec(path: str, x) -> dict:
+    if isinstance(x, _PY_SCALARS):
+        return {"path": path, "kind": "py", "shape": [], "dtype": type(x).__name__}
+    if isinstance(x, jax.Array):
+        return {"path": path, "kind": "jax", "shape": list(x.shape), "dtype": str(x.dtype)}
+    if isinstance(x, (np.ndarray, np.generic)):
+        return {"path": path, "kind": "np", "shape": list(np.shape(x)), "dtype": str(np.asarray(x).dtype)}
+    raise TypeError(f"unsupported leaf type {type(x).__name__} at {path or '<root>'}")
+
+
+def _flatten(tree) -> tuple[list[str], list[Any], Any]:
+    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(tree)
+    paths = [jax.tree_util.keystr(p) for p, _ in leaves_with_path]
+    return paths, [x for _, x in leaves_with_path], treedef
+
+
+def _fmt(spec: dict) -> str:
+    if spec["kind"] == "py":
+        return f"python {spec['dtype']}"
+    return f"shape {tuple(spec['shape'])} dtype {spec['dtype']}"
+
+
+def _scalar_kind_ok(py_type: str, dtype: str) -> bool:
+    """A python scalar leaf is compatible with a 0-d array of the same kind (jit turns ints into arrays)."""
+    try:
+        dt = jnp.dtype(dtype)  # "key<fry>" etc. are not numpy dtypes
+    except TypeError:
+        return False
+    if py_type == "bool":
+        return dt == np.bool_
+    if py_type == "int":
+        return jax.dtypes.issubdtype(dt, np.integer)
+    if py_type == "float":
+        return jax.dtypes.issubdtype(dt, np.floating)
+    if py_type == "complex":
+        return jax.dtypes.issubdtype(dt, np.complexfloating)
+    return False
+
+
+def _compatible(saved: dict, want: dict) -> bool:
+    if saved["kind"] == "py" and want["kind"] == "py":
+        return saved["dtype"] == want["dtype"]
+    if saved["kind"] == "py":
+        return want["shape"] == [] and _scalar_kind_ok(saved["dtype"], want["dtype"])
+    if want["kind"] == "py":
+        return saved["shape"] == [] and _scalar_kind_ok(want["dtype"], saved["dtype"])
+    return saved["shape"] == want["shape"] and saved["dtype"] == want["dtype"]
+
+
+# ----------------------------------------------------------------------------- meta / files
+
+
+def _json_exact(a, b) -> bool:
+    """Strict structural equality that also checks JSON types (and treats NaN == NaN)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_json_exact(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(_json_exact(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and math.isnan(a):
+        return math.isnan(b)
+    return a == b
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _list_files(root: str) -> list[str]:
+    out = []
+    for dirpath, _, files in os.walk(root):
+        for name in files:
+            out.append(os.path.relpath(os.path.join(dirpath, name), root).replace(os.sep, "/"))
+    return sorted(out)
+
+
+def _write_json_synced(path: str, obj) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(obj, f, indent=1, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _fsync_dir(path: str) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: exists, owned by someone else
+        return True
+    return True
+
+
+# ----------------------------------------------------------------------------- checkpointer
+
+
+class Checkpointer:
+    """Synchronous, atomic Orbax checkpoints of a pytree + JSON meta, keeping the ``max_to_keep`` latest steps."""
+
+    def __init__(self, directory: str | os.PathLike, max_to_keep: int | None = 3):
+        if max_to_keep is not None and max_to_keep < 1:
+            raise ValueError(f"max_to_keep must be >= 1 or None, got {max_to_keep}")
+        self.directory = os.path.abspath(os.fspath(directory))
+        self.max_to_keep = max_to_keep
+        self._ckptr = None  # created lazily: importing/constructing orbax costs a little
+
+    # -- orbax
+    def _orbax(self):
+        if self._ckptr is None:
+            import orbax.checkpoint as ocp
+
+            self._ckptr = ocp.Checkpointer(ocp.StandardCheckpointHandler())
+        return self._ckptr
+
+    def _err(self, step, reason: str) -> CheckpointError:
+        where = f"step {step} in {self.directory}" if step is not None else self.directory
+        return CheckpointError(f"checkpoint {where}: {reason}")
+
+    # -- listing
+    def _step_dir(self, step: int) -> str:
+        return os.path.join(self.directory, str(int(step)))
+
+    def all_steps(self) -> list[int]:
+        """Committed steps, ascending. Temporary / partial directories (no manifest) are ignored."""
+        try:
+            names = os.listdir(self.directory)
+        except FileNotFoundError:
+            return []
+        except OSError as e:
+            raise CheckpointError(f"cannot list checkpoint directory {self.directory}: {e}") from e
+        steps = [
+            int(n) for n in names if _STEP_RE.match(n) and os.path.isfile(os.path.join(self.directory, n, _MANIFEST))
+        ]
+        return sorted(steps)
+
+    def latest_step(self) -> int | None:
+        steps = self.all_steps()
+        return steps[-1] if steps else None
+
+    def _remove_leftovers(self) -> None:
+        """Remove temporary/trash directories left by saves that were killed part-way.
+
+        Only directories of this process or of processes that no longer exist are removed, so a reader or a second
+        writer on the same host is never disturbed (the pid is part of the name).
+        """
+        try:
+            names = os.listdir(self.directory)
+        except OSError:
+            return
+        for n in names:
+            m = re.match(r"^\.(?:tmp|trash)-\d+-(\d+)-[0-9a-f]+$", n)
+            if m and (int(m.group(1)) == os.getpid() or not _pid_alive(int(m.group(1)))):
+                shutil.rmtree(os.path.join(self.directory, n), ignore_errors=True)
+
+    def _discard(self, step: int) -> None:
+        """Remove a committed step: first renamed out of the listing (atomic), then deleted."""
+        trash = os.path.join(self.directory, f"{_TRASH_PREFIX}{step}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+        try:
+            os.rename(self._step_dir(step), trash)
+        except OSError:
+            return
+        shutil.rmtree(trash, ignore_errors=True)
+
+    # -- save
+    def save(self, step: int, state, meta: dict | None = None) -> None:
+        """Write ``state`` and ``meta`` as checkpoint ``step`` (an existing one with that step is replaced)."""
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+            raise CheckpointError(f"checkpoint step {step!r} in {self.directory}: step must be an int >= 0")
+        step = int(step)
+        meta = {} if meta is None else meta
+        if not isinstance(meta, dict):
+            raise self._err(step, f"meta must be a dict, got {type(meta).__name__}")
+        try:
+            meta_text = json.dumps(meta, sort_keys=True)
+            meta_exact = _json_exact(json.loads(meta_text), meta)
+        except (TypeError, ValueError) as e:
+            raise self._err(step, f"meta is not JSON-serialisable: {e}") from e
+        if not meta_exact:
+            raise self._err(step, "meta would not round-trip exactly through JSON (use str keys, lists, JSON scalars)")
+
+        paths, leaves, treedef = _flatten(state)
+        try:
+            specs = [_leaf_spec(p, x) for p, x in zip(paths, leaves)]
+        except TypeError as e:
+            raise self._err(step, f"cannot save state: {e}") from e
+
+        os.makedirs(self.directory, exist_ok=True)
+        self._remove_leftovers()
+        tmp = os.path.join(self.directory, f"{_TMP_PREFIX}{step}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+        try:
+            os.makedirs(tmp)
+            if any(not _is_empty(x) for x in leaves):
+                import orbax.checkpoint as ocp
+
+                # orbax refuses zero-size arrays: they are saved as empty nodes (their shape is in the manifest)
+                stored = jax.tree_util.tree_unflatten(treedef, [None if _is_empty(x) else x for x in leaves])
+                self._orbax().save(os.path.join(tmp, _STATE), args=ocp.args.StandardSave(stored))
+            with open(os.path.join(tmp, _META), "w", encoding="utf-8") as f:
+                f.write(meta_text)
+                f.flush()
+                os.fsync(f.fileno())
+            files = {rel: {"size": os.path.getsize(os.path.join(tmp, rel)), "sha256": _sha256(os.path.join(tmp, rel))}
+                     for rel in _list_files(tmp)}
+            manifest = {"format": _FORMAT, "step": step, "treedef": str(treedef), "leaves": specs, "files": files}
+            _write_json_synced(os.path.join(tmp, _MANIFEST), manifest)  # the commit marker, written last
+            _fsync_dir(tmp)
+
+            final = self._step_dir(step)
+            trash = None
+            if os.path.lexists(final):
+                trash = os.path.join(self.directory, f"{_TRASH_PREFIX}{step}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+                os.rename(final, trash)
+            os.rename(tmp, final)  # atomic publish
+            _fsync_dir(self.directory)
+            if trash is not None:
+                shutil.rmtree(trash, ignore_errors=True)
+        except CheckpointError:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        except Exception as e:  # noqa: BLE001 - orbax/tensorstore/OS errors of all kinds
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise self._err(step, f"save failed: {type(e).__name__}: {e}") from e
+        self._apply_retention(keep=step)
+
+    def _apply_retention(self, keep: int) -> None:
+        if self.max_to_keep is None:
+            return
+        steps = self.all_steps()
+        excess = len(steps) - self.max_to_keep
+        for s in steps:
+            if excess <= 0:
+                break
+            if s == keep:
+                continue
+            self._discard(s)
+            excess -= 1
+
+    # -- restore
+    def _load_manifest(self, step: int) -> dict:
+        d = self._step_dir(step)
+        path = os.path.join(d, _MANIFEST)
+        try:
+            with open(path, encoding="utf-8") as f:
+                manifest = json.load(f)
+        except FileNotFoundError:
+            raise self._err(step, f"corrupt or incomplete: {_MANIFEST} is missing") from None
+        except (OSError, ValueError) as e:
+            raise self._err(step, f"corrupt: unreadable {_MANIFEST} ({e})") from e
+        if not isinstance(manifest, dict) or manifest.get("format") != _FORMAT:
+            raise self._err(step, f"corrupt: {_MANIFEST} has an unknown format")
+        if manifest.get("step") != step:
+            raise self._err(step, f"corrupt: {_MANIFEST} is for step {manifest.get('step')}")
+        return manifest
+
+    def _verify_files(self, step: int, manifest: dict) -> None:
+        d = self._step_dir(step)
+        files = manifest.get("files")
+        if not isinstance(files, dict) or _META not in files:
+            raise self._err(step, f"corrupt: {_MANIFEST} lists no files")
+        for rel, info in files.items():
+            p = os.path.join(d, *rel.split("/"))
+            if not os.path.isfile(p):
+                raise self._err(step, f"corrupt: file {rel} is missing")
+            size = os.path.getsize(p)
+            if size != info["size"]:
+                raise self._err(step, f"corrupt: file {rel} has {size} bytes, expected {info['size']} (truncated?)")
+            if _sha256(p) != info["sha256"]:
+                raise self._err(step, f"corrupt: checksum mismatch in file {rel}")
+
+    def restore(self, template, step: int | None = None) -> tuple[Any, dict]:
+        """Restore checkpoint ``step`` (default: latest) into the pytree structure, shapes and dtypes of ``template``.
+
+        Returns ``(state, meta)``; ``state`` has the same pytree type as ``template`` and leaves of the template's
+        kind (jax.Array with the template leaf's sharding / numpy array / python scalar).
+        """
+        if step is None:
+            if not os.path.isdir(self.directory):
+                raise CheckpointError(f"no checkpoint in {self.directory} (directory does not exist)")
+            step = self.latest_step()
+            if step is None:
+                raise CheckpointError(f"no checkpoint in {self.directory} (no committed step directory)")
+        step = int(step)
+        d = self._step_dir(step)
+        if not os.path.isdir(d):
+            if not os.path.isdir(self.directory):
+                raise CheckpointError(f"no checkpoint in {self.directory} (directory does not exist; step {step})")
+            raise CheckpointError(
+                f"no checkpoint in {self.directory} for step {step} (available steps: {self.all_steps()})"
+            )
+
+        manifest = self._load_manifest(step)
+        self._verify_files(step, manifest)
+        try:
+            with open(os.path.join(d, _META), encoding="utf-8") as f:
+                meta = json.load(f)
+        except (OSError, ValueError) as e:
+            raise self._err(step, f"corrupt: unreadable {_META} ({e})") from e
+
+        # compatibility with the template: structure first, then shapes/dtypes
+        t_paths, t_leaves, t_treedef = _flatten(template)
+        try:
+            t_specs = [_leaf_spec(p, x) for p, x in zip(t_paths, t_leaves)]
+        except TypeError as e:
+            raise self._err(step, f"bad template: {e}") from e
+        saved = manifest["leaves"]
+        s_paths = [s["path"] for s in saved]
+        if s_paths != t_paths:
+            for i in range(max(len(s_paths), len(t_paths))):
+                sp = s_paths[i] if i < len(s_paths) else None
+                tp = t_paths[i] if i < len(t_paths) else None
+                if sp != tp:
+                    break
+            s_set, t_set = set(s_paths), set(t_paths)
+            if tp is not None and tp not in s_set:
+                why = f"template leaf {tp or '<root>'} is not in the checkpoint"
+            elif sp is not None and sp not in t_set:
+                why = f"checkpoint leaf {sp or '<root>'} is not in the template"
+            else:
+                why = "leaves are in a different order"
+            raise self._err(
+                step,
+                f"incompatible tree structure ({len(s_paths)} leaves in checkpoint, {len(t_paths)} in template): "
+                f"first mismatch at leaf #{i}: checkpoint {sp}, template {tp}; {why}",
+            )
+        for s, t in zip(saved, t_specs):
+            if not _compatible(s, t):
+                raise self._err(
+                    step,
+                    f"incompatible leaf {t['path'] or '<root>'}: checkpoint has {_fmt(s)}, template has {_fmt(t)}",
+                )
+
+        empty = [_is_empty(t) for t in t_leaves]  # zero-size leaves: nothing stored, the template leaf is the value
+        if all(empty):
+            return jax.tree_util.tree_unflatten(t_treedef, [self._cast(t, t) for t in t_leaves]), meta
+
+        # orbax restore target built from what is stored (+ the template's sharding), then cast to template kinds
+        targets = [None if e else self._target(s, t) for s, t, e in zip(saved, t_leaves, empty)]
+        target_tree = jax.tree_util.tree_unflatten(t_treedef, targets)
+        import orbax.checkpoint as ocp
+
+        try:
+            out = self._orbax().restore(os.path.join(d, _STATE), args=ocp.args.StandardRestore(target_tree))
+        except Exception as e:  # noqa: BLE001
+            raise self._err(step, f"corrupt: orbax could not read the state ({type(e).__name__}: {e})") from e
+        o_paths, o_leaves, _ = _flatten(out)
+        if o_paths != [p for p, e in zip(t_paths, empty) if not e]:
+            raise self._err(step, "corrupt: orbax restored a different tree structure than recorded in the manifest")
+        o_iter = iter(o_leaves)
+        leaves = []
+        for s, t, e in zip(saved, t_leaves, empty):
+            if e:
+                leaves.append(self._cast(t, t))
+                continue
+            x = next(o_iter)
+            got = _leaf_spec(s["path"], x)
+            if got["shape"] != s["shape"] or (s["kind"] != "py" and got["dtype"] != s["dtype"]):
+                raise self._err(step, f"corrupt: leaf {s['path']} restored with {_fmt(got)}, expected {_fmt(s)}")
+            leaves.append(self._cast(x, t))
+        return jax.tree_util.tree_unflatten(t_treedef, leaves), meta
+
+    @staticmethod
+    def _target(saved: dict, t):
+        import orbax.checkpoint as ocp
+
+        if saved["kind"] == "py":
+            return {"bool": bool, "int": int, "float": float, "complex": complex}[saved["dtype"]](0)
+        if saved["kind"] == "np":
+            return jax.ShapeDtypeStruct(tuple(saved["shape"]), jnp.dtype(saved["dtype"]))
+        if isinstance(t, jax.Array):
+            return ocp.utils.to_shape_dtype_struct(t)  # keeps the template's sharding; typed keys handled by orbax
+        return jax.ShapeDtypeStruct(
+            tuple(saved["shape"]), jnp.dtype(saved["dtype"]),
+            sharding=jax.sharding.SingleDeviceSharding(jax.devices()[0]),
+        )
+
+    @staticmethod
+    def _cast(x, t):
+        """Give the restored leaf ``x`` the kind (python scalar / numpy / jax) of the template leaf ``t``."""
+        if isinstance(t, _PY_SCALARS):
+            return type(t)(np.asarray(x).item()) if not isinstance(x, type(t)) else x
+        if isinstance(t, np.generic):
+            return np.asarray(x, dtype=t.dtype)[()]
+        if isinstance(t, np.ndarray):
+            return np.asarray(x, dtype=t.dtype)
+        if isinstance(x, jax.Array):
+            return x
+        return jax.device_put(np.asarray(x, dtype=t.dtype), t.sharding)
+
+    # -- misc
+    def close(self) -> None:
+        if self._ckptr is not None:
+            self._ckptr.close()
+            self._ckptr = None
+
+    def __enter__(self) -> "Checkpointer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Checkpointer({self.directory!r}, max_to_keep={self.max_to_keep})"
