@@ -108,15 +108,23 @@ def make_scene(model: mujoco.MjModel, lighting: Lighting = Lighting(), checker: 
                  lighting, checker)
 
 
-def camera_rays(height: int, width: int, fovy_deg: float) -> np.ndarray:
-    """Unit ray directions in the camera frame (x right, y up, looking along -z), pixel centres, row 0 at the top.
+# PyBullet's TinyRenderer samples pixel (row i, column j) at the lower-left corner of the pixel (x = j, y = H - 1 - i
+# from the bottom): with this offset our silhouettes match its segmentation masks best (IoU 0.97 against 0.88 for
+# pixel centres, cheetah at its initial state, 96x96).
+TINYRENDERER_OFFSET = (0.0, 1.0)
 
+
+def camera_rays(height: int, width: int, fovy_deg: float,
+                offset: tuple[float, float] = TINYRENDERER_OFFSET) -> np.ndarray:
+    """Unit ray directions in the camera frame (x right, y up, looking along -z), row 0 at the top.
+
+    ``offset`` = (dx, dy): where in the pixel the ray goes, in pixels from its top-left corner ((0.5, 0.5) = centre).
     Returns float32[H, W, 3].
     """
     tan = math.tan(math.radians(fovy_deg) / 2)
     aspect = width / height
-    u = ((np.arange(width) + 0.5) / width * 2 - 1) * tan * aspect
-    v = (1 - (np.arange(height) + 0.5) / height * 2) * tan
+    u = ((np.arange(width) + offset[0]) / width * 2 - 1) * tan * aspect
+    v = (1 - (np.arange(height) + offset[1]) / height * 2) * tan
     d = np.stack(np.broadcast_arrays(u[None, :], v[:, None], -np.ones((height, width))), -1)
     return (d / np.linalg.norm(d, axis=-1, keepdims=True)).astype(np.float32)
 

@@ -1,0 +1,144 @@
+"""The training CLI: smoke run, kill and resume bit-for-bit, bad configs, NaN stop, evaluation (CPU)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from xsrl_jax import evaluate, train
+from xsrl_jax.checkpoint import Checkpointer, CheckpointError
+from xsrl_jax.logging import read_metrics
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# a small XSRL: 2 agents (one per policy), 64-step epochs, policy updates every 32 steps
+SMALL = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=64", "video_every=0",
+         "progress=false", "tensorboard=false"]
+
+
+def _cli(args, run_dir, check=True, timeout=900):
+    cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={run_dir}", f"testset_dir={run_dir}/../testsets",
+           *args]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    if check and p.returncode != 0:
+        raise AssertionError(f"{cmd} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
+    return p
+
+
+def _config(run_dir, overrides):
+    """The resolved Hydra config for ``overrides``, as the CLI would build it."""
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
+        cfg = compose("config", overrides=[f"run_dir={run_dir}", f"testset_dir={run_dir}/../testsets", *overrides])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def _leaves(run_dir, epoch):
+    cfg = json.load(open(os.path.join(run_dir, "config.json")))
+    xcfg = train.algo_config(cfg["algo"], cfg["num_envs"])
+    venv = train.make_env(cfg["env"], cfg["num_envs"])
+    from xsrl_jax import xsrl
+
+    spec = xsrl.Spec(venv.config.n_stack, venv.action_size)
+    template = xsrl.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
+    carry, _ = Checkpointer(os.path.join(run_dir, "checkpoints")).restore(template, step=epoch)
+    return [np.asarray(x) for x in jax.tree.leaves(carry)]
+
+
+def test_cli_quick_preset_smoke(tmp_path):
+    run_dir = tmp_path / "quick"
+    _cli(["preset=quick", "max_epochs=1", "video_every=1", "video_steps=8"], run_dir)
+    metrics = read_metrics(str(run_dir))
+    assert len(metrics) == 1 and metrics[0]["step"] == 256
+    for k in ("train/loss_next_obs", "test/next_frame_error", "pi/loss_inverse", "pi/r_lpb1", "pi/temperature",
+              "pi/entropy1", "steps_per_s", "pi/R_pi2"):
+        assert np.isfinite(metrics[0][k]), k
+    assert os.path.exists(run_dir / "config.json") and os.path.exists(run_dir / "summary.json")
+    assert Checkpointer(str(run_dir / "checkpoints")).latest_step() == 1
+    assert any(f.startswith("reconstruction") for f in os.listdir(run_dir / "images"))
+    assert any(f.endswith(".gif") for f in os.listdir(run_dir / "videos"))
+    # evaluation CLI on the run
+    out = subprocess.run([sys.executable, "-m", "xsrl_jax.evaluate", f"run_dir={run_dir}"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.load(open(run_dir / "eval.json"))
+    assert res["epoch"] == 1 and np.isclose(res["test_next_frame_error"], metrics[0]["test/next_frame_error"],
+                                            rtol=1e-4)
+
+
+def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path):
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    summary = train.run(_config(full, SMALL + ["max_epochs=2"]))
+    assert summary["epochs"] == 2
+    # the same run again, killed (SIGKILL) once its first checkpoint is written, then resumed
+    cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={killed}", f"testset_dir={tmp_path}/testsets",
+           *SMALL, "max_epochs=4"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ck = killed / "checkpoints"
+    deadline = time.time() + 900
+    while time.time() < deadline and proc.poll() is None:
+        if ck.exists() and Checkpointer(str(ck)).latest_step() is not None:
+            break
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert Checkpointer(str(ck)).latest_step() >= 1
+    with pytest.raises(train.TrainingError, match="resume=true"):
+        train.run(_config(killed, SMALL + ["max_epochs=2"]))
+    resumed = train.run(_config(killed, SMALL + ["max_epochs=2", "resume=true"]))
+    assert resumed["epochs"] == 2
+    a, b = _leaves(str(full), 2), _leaves(str(killed), 2)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    la = [m["train/loss_next_obs"] for m in read_metrics(str(full))]
+    lb = [m["train/loss_next_obs"] for m in read_metrics(str(killed))]
+    assert la == lb[:2]
+    # a checkpoint of another config is refused, never silently restarted
+    with pytest.raises(CheckpointError, match="refusing to resume"):
+        train.run(_config(killed, SMALL + ["max_epochs=3", "resume=true", "seed=1", f"run_dir={killed}"]))
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    run_dir = tmp_path / "nan"
+    cfg = _config(run_dir, SMALL + ["max_epochs=1"])
+    train.run(cfg)
+    # poison the saved omega so that the next epoch's loss is NaN
+    ck = Checkpointer(str(run_dir / "checkpoints"))
+    from xsrl_jax import xsrl
+
+    xcfg = train.algo_config(cfg["algo"], cfg["num_envs"])
+    venv = train.make_env(cfg["env"], cfg["num_envs"])
+    spec = xsrl.Spec(venv.config.n_stack, venv.action_size)
+    carry, meta = ck.restore(xsrl.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0)))
+    omega = jax.tree.map(lambda x: x * np.nan, carry.xsrl.omega)
+    ck.save(1, carry.replace(xsrl=carry.xsrl.replace(omega=omega)), meta)
+    with pytest.raises(train.TrainingError, match=r"NaN.*last good checkpoint \(epoch 1\)"):
+        train.run(_config(run_dir, SMALL + ["max_epochs=2", "resume=true"]))
+    assert Checkpointer(str(run_dir / "checkpoints")).latest_step() == 1
+
+
+def test_bad_configs_fail_before_compiling(tmp_path):
+    p = _cli(["algo.w_lpbb=1"], tmp_path / "bad1", check=False, timeout=120)
+    assert p.returncode != 0 and "w_lpbb" in p.stderr
+    p = _cli(["env=hopper"], tmp_path / "bad2", check=False, timeout=120)
+    assert p.returncode != 0 and "hopper" in p.stderr and "cheetah" in p.stderr and "pendulum" in p.stderr
+    p = _cli(["algo=xsrl_full"], tmp_path / "bad3", check=False, timeout=120)
+    assert p.returncode != 0 and "xsrl_maxent" in p.stderr
+    with pytest.raises(ValueError, match=r"unknown algo option.*'w_lpbb'.*w_lpb"):
+        train.algo_config({"name": "xsrl", "w_lpbb": 1.0}, 32)
+    with pytest.raises(ValueError, match=r"unknown env 'hopper'"):
+        train.make_env({"name": "hopper"}, 2)
+    with pytest.raises(ValueError, match=r"unknown option.*'substep'"):
+        train.make_env({"name": "pendulum", "options": {"substep": 2}}, 2)
+    with pytest.raises(FileNotFoundError, match="not an XSRL run directory"):
+        evaluate.evaluate_run(str(tmp_path / "nowhere"))

@@ -1,0 +1,36 @@
+# python -m xsrl_jax.train env=cheetah algo=xsrl seed=0 [key=value ...]
+defaults:
+  - env: pendulum
+  - algo: xsrl
+  - _self_
+  - optional preset: null   # preset=quick: a few minutes on 2 CPU cores
+
+seed: 0
+num_envs: 32               # agents (the original: 32)
+run_dir: runs/${env.name}_${algo.name}_s${seed}
+resume: false              # continue from run_dir's last checkpoint (bit-for-bit)
+max_steps: 0               # step budget (training steps = env steps of all agents); 0: none
+max_epochs: 1000000        # the original: n_epochs=1e6 with early stopping
+early_stopping:            # spec 3.7
+  enabled: true
+  window: 40               # lossNextObs_avg = mean of the last 40 epoch means
+  patience: 40
+  min_epochs: 80
+  rel_tol: 1.0e-4
+eval_every: 1              # test-set next-frame error every N epochs
+recon_every: 1             # reconstruction image every N epochs
+video_every: 10            # video of the discovery policy every N epochs (0: never)
+video_steps: 100
+tensorboard: true
+progress: true
+checkpoint_keep: 2
+testset_dir: runs/testsets
+
+hydra:
+  run:
+    dir: ${run_dir}
+  sweep:
+    dir: runs/multirun
+    subdir: ${env.name}_${algo.name}_s${seed}
+  job:
+    chdir: false

@@ -1,0 +1,153 @@
+"""Test datasets and the next-frame prediction error (spec 3.9, 8).
+
+    python -m xsrl_jax.evaluate run_dir=runs/pendulum_xsrl_s0 [epoch=N]
+
+A test dataset is one scripted trajectory of ``N`` decisions (spec 8: the original's files are lost and no code
+made them; they held ~400 physics steps = 100 decisions of a trained SAC policy): the pendulum swings up under an
+energy-pumping controller from a task-mode start, the cheetah runs a sinusoidal gait from the srl start. Saved as
+``.npz`` with ``observations: uint8[N+1, 3*n_stack, 64, 64]`` (entry 0 = reset obs), ``actions: float32[N, A]`` and
+``measures: float32[N+1, D]`` (ground truth), regenerated from a fixed seed when missing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs_mjx
+
+TESTSET_DECISIONS = 100
+TESTSET_SEED = 115  # spec 8: the original's seed_testDataset
+
+
+def pendulum_swingup(gt: np.ndarray, t: int) -> np.ndarray:
+    """Energy pumping: push the cart against theta_dot cos(theta) until the pole has the energy of the top."""
+    x, xd, cos, sin, thd = gt
+    m, inertia, lc, g = 5.018592, 0.2665395 + 5.018592 * 0.3**2, 0.3, 9.8  # pole of envs_mjx/assets/pendulum.xml
+    energy = 0.5 * inertia * thd**2 + m * g * lc * (cos - 1.0)
+    target = 2.0
+    if t == 0:
+        return np.ones(1, np.float32)
+    a = -np.sign(thd * cos) * min(1.0, abs(target - energy)) * np.sign(target - energy) - 0.3 * x - 0.03 * xd
+    return np.clip(np.array([a], np.float32), -1, 1)
+
+
+def cheetah_gait(gt: np.ndarray, t: int) -> np.ndarray:
+    """A sinusoidal gait: back and front legs in anti-phase, about 1.5 strides per second."""
+    phase = 2 * np.pi * 0.1 * t
+    offsets = np.array([0.0, 0.6, 1.2, np.pi, np.pi + 0.6, np.pi + 1.2])
+    return (0.8 * np.sin(phase + offsets)).astype(np.float32)
+
+
+SCRIPTS: dict[str, tuple[str, Callable[[np.ndarray, int], np.ndarray]]] = {
+    "pendulum": ("task", pendulum_swingup),
+    "cheetah": ("srl", cheetah_gait),
+}
+
+
+def make_testset(name: str, options: dict | None = None, decisions: int = TESTSET_DECISIONS,
+                 seed: int = TESTSET_SEED) -> dict[str, np.ndarray]:
+    if name not in SCRIPTS:
+        raise ValueError(f"no test-set script for env {name!r}; envs with one: {sorted(SCRIPTS)}")
+    mode, policy = SCRIPTS[name]
+    env = envs_mjx.make(name, mode=mode, **(options or {}))
+    step = jax.jit(env.step)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(seed))
+    obs, acts, meas = [np.asarray(state.obs["pixels"])], [], [np.asarray(state.obs["ground_truth"])]
+    for t in range(decisions):
+        a = policy(np.asarray(state.obs["ground_truth"]), t)
+        state = step(state, jnp.asarray(a))
+        if bool(state.done):
+            raise RuntimeError(f"test-set trajectory of {name} ended early at decision {t + 1}")
+        obs.append(np.asarray(state.obs["pixels"]))
+        acts.append(a)
+        meas.append(np.asarray(state.obs["ground_truth"]))
+    return {"observations": np.stack(obs), "actions": np.stack(acts).astype(np.float32),
+            "measures": np.stack(meas).astype(np.float32), "env": np.asarray(name), "seed": np.asarray(seed)}
+
+
+def load_or_make_testset(name: str, directory: str, options: dict | None = None) -> dict[str, np.ndarray]:
+    """Loads ``directory/testset_{name}.npz`` (made and saved first if missing)."""
+    tag = "" if not options else "_" + "_".join(f"{k}{v}" for k, v in sorted(options.items()))
+    path = os.path.join(directory, f"testset_{name}{tag}.npz")
+    if not os.path.exists(path):
+        data = make_testset(name, options)
+        os.makedirs(directory, exist_ok=True)
+        tmp = path + ".tmp.npz"
+        np.savez_compressed(tmp, **data)
+        os.replace(tmp, path)
+    with np.load(path) as f:
+        data = {k: f[k] for k in f.files}
+    if str(data["env"]) != name or data["observations"].ndim != 4:
+        raise ValueError(f"{path} is not a test set of {name!r} (env {data['env']}, observations "
+                         f"{data['observations'].shape}); delete it to regenerate")
+    return data
+
+
+def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array:
+    """spec 3.9: one recurrent pass over the trajectory, s_0 = phi(o_0, 0, 0); the first transition only
+    bootstraps (the original never feeds o_0 -> o_1 with its action); then for t >= 1
+    s <- phi(o_t, s, a_t), err += sum_pixels (sigmoid(omega(s)) - o_{t+1})^2 / n_stack; mean over N - 1 transitions.
+    Same units as the training loss. (The original draws the noise of s_0; here it is 0, for a deterministic score.)
+    """
+    from xsrl_jax import xsrl
+
+    obs = jnp.asarray(testset["observations"])
+    acts = jnp.asarray(testset["actions"])
+    o = xsrl.pixels_to_input(obs)  # [N+1, H, W, C]
+    S = nets.gamma.out
+    A = acts.shape[1]
+    s0 = xsrl.phi_apply(nets, phi, o[:1], jnp.zeros((1, S)), jnp.zeros((1, A)))
+
+    def body(s, t):
+        s = xsrl.phi_apply(nets, phi, o[t][None], s, acts[t][None])
+        pred = jax.nn.sigmoid(nets.omega.apply(omega, s))
+        return s, jnp.sum((pred[0] - o[t + 1]) ** 2) / n_stack
+
+    _, errs = jax.lax.scan(body, s0, jnp.arange(1, acts.shape[0]))
+    return jnp.mean(errs)
+
+
+def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
+    """Restores a run's checkpoint and computes its test-set error."""
+    from xsrl_jax import train, xsrl
+    from xsrl_jax.checkpoint import Checkpointer
+
+    cfg_path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(cfg_path):
+        raise FileNotFoundError(f"{run_dir} is not an XSRL run directory (no config.json)")
+    with open(cfg_path) as f:
+        cfg = json.load(f)
+    xcfg = train.algo_config(cfg["algo"], int(cfg["num_envs"]))
+    venv = train.make_env(cfg["env"], int(cfg["num_envs"]))
+    spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
+    template = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(0))
+    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
+    carry, meta = ckpt.restore(template, step=epoch)
+    testset = load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
+                                   dict(cfg["env"].get("options") or {}))
+    err = next_frame_error(xsrl.make_nets(xcfg, spec), carry.xsrl.phi, carry.xsrl.omega, testset, spec.n_stack)
+    out = {"run_dir": run_dir, "epoch": int(meta["epoch"]), "test_next_frame_error": float(err),
+           "transitions": int(testset["actions"].shape[0] - 1)}
+    with open(os.path.join(run_dir, "eval.json"), "w") as f:
+        json.dump(out, f, indent=1)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv))
+    unknown = sorted(set(args) - {"run_dir", "epoch"})
+    if unknown or "run_dir" not in args:
+        raise SystemExit(f"usage: python -m xsrl_jax.evaluate run_dir=DIR [epoch=N]; got {sorted(args)}")
+    epoch = int(args["epoch"]) if "epoch" in args else None
+    print(json.dumps(evaluate_run(args["run_dir"], epoch), indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,264 @@
+"""Training CLI: ``python -m xsrl_jax.train env=cheetah algo=xsrl seed=0 [key=value ...]`` (Hydra).
+
+Config groups: ``env/`` (pendulum, cheetah), ``algo/`` (xsrl, xsrl_maxent, xsrl_random), ``preset/`` (quick).
+Multirun over seeds: ``python -m xsrl_jax.train -m seed=0,1,2``. A run directory holds the resolved config, the
+TensorBoard events and ``metrics.jsonl``, reconstructions and policy videos, Orbax checkpoints (one per epoch) and
+``summary.json``. ``resume=true`` continues a killed run bit-for-bit from its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs_mjx
+from xsrl_jax import evaluate, xsrl
+from xsrl_jax.checkpoint import Checkpointer, CheckpointError
+from xsrl_jax.logging import Progress, RunLogger
+
+
+class TrainingError(RuntimeError):
+    """A run that cannot go on (NaN loss, incompatible checkpoint, ...)."""
+
+
+# ------------------------------------------------------------------------------------------------- config checks
+def algo_config(algo: dict, num_envs: int) -> xsrl.XSRLConfig:
+    """XSRLConfig from the ``algo`` group; unknown keys are refused with the valid ones."""
+    algo = dict(algo)
+    name = algo.pop("name")
+    fields = {f.name for f in dataclasses.fields(xsrl.XSRLConfig)} - {"algo", "num_envs"}
+    unknown = sorted(set(algo) - fields)
+    if unknown:
+        raise ValueError(f"unknown algo option(s) {unknown}; valid options: {sorted(fields)}")
+    if "beta_hidden" in algo:
+        algo["beta_hidden"] = tuple(algo["beta_hidden"])
+    return xsrl.XSRLConfig(algo=name, num_envs=num_envs, **algo)
+
+
+def make_env(env_cfg: dict, num_envs: int):
+    name = env_cfg["name"]
+    if name not in envs_mjx.names():
+        raise ValueError(f"unknown env {name!r}; valid names: {envs_mjx.names()}")
+    options = dict(env_cfg.get("options") or {})
+    return envs_mjx.make(name, mode="srl", num_envs=num_envs, check_actions=False, **options)
+
+
+@dataclasses.dataclass
+class EarlyStopping:
+    """spec 3.7: the mean of the last ``window`` epoch losses must improve by ``rel_tol`` within ``patience``
+    epochs, counted only after ``min_epochs``."""
+
+    window: int = 40
+    patience: int = 40
+    min_epochs: int = 80
+    rel_tol: float = 1e-4
+    history: list = dataclasses.field(default_factory=list)
+    best: float = math.inf
+    counter: int = 0
+
+    def update(self, epoch_loss: float) -> bool:
+        """Adds an epoch's mean loss; True when training should stop."""
+        self.history.append(float(epoch_loss))
+        avg = float(np.mean(self.history[-self.window:]))
+        if avg < self.best * (1 - self.rel_tol):
+            self.best, self.counter = avg, 0
+        elif len(self.history) > self.min_epochs:
+            self.counter += 1
+        return self.counter >= self.patience
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# --------------------------------------------------------------------------------------------------------- run
+def run(cfg: dict) -> dict:
+    """Trains from a plain config dict (the resolved Hydra config); returns the summary."""
+    for noisy in ("absl", "jax._src.xla_bridge", "orbax"):  # Orbax logs every save at INFO
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    num_envs = int(cfg["num_envs"])
+    xcfg = algo_config(cfg["algo"], num_envs)  # before any compile: bad keys fail here
+    venv = make_env(cfg["env"], num_envs)
+    spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
+    run_dir = cfg["run_dir"]
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump(cfg, f, indent=1, default=str)
+
+    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
+    epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
+    carry = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))
+    es_cfg = cfg["early_stopping"]
+    stopper = EarlyStopping(window=es_cfg["window"], patience=es_cfg["patience"], min_epochs=es_cfg["min_epochs"],
+                            rel_tol=es_cfg["rel_tol"])
+    fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": num_envs, "seed": int(cfg["seed"])}
+    epoch = 0
+    if ckpt.latest_step() is not None:
+        if not cfg.get("resume", False):
+            raise TrainingError(f"{run_dir} already holds checkpoints (last epoch {ckpt.latest_step()}); pass "
+                                f"resume=true to continue it, or choose another run_dir")
+        carry, meta = ckpt.restore(carry)
+        if meta.get("fingerprint") != json.loads(json.dumps(fingerprint)):
+            raise CheckpointError(f"checkpoint in {run_dir} was made with {meta.get('fingerprint')}, "
+                                  f"not with this config {fingerprint}: refusing to resume it")
+        epoch = int(meta["epoch"])
+        stopper = EarlyStopping(**meta["early_stopping"])
+    elif cfg.get("resume", False):
+        print(f"resume=true but {run_dir} has no checkpoint yet: starting from scratch")
+
+    logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
+    testset = evaluate.load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
+                                            dict(cfg["env"].get("options") or {}))
+    eval_fn = jax.jit(lambda phi, omega: evaluate.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega, testset,
+                                                                   spec.n_stack))
+    steps_per_epoch = xcfg.epoch_steps
+    max_steps = int(cfg.get("max_steps", 0)) or None
+    max_epochs = int(cfg["max_epochs"])
+    if max_steps:
+        max_epochs = min(max_epochs, math.ceil(max_steps / steps_per_epoch))
+    progress = Progress(total=max_epochs * steps_per_epoch, initial=epoch * steps_per_epoch,
+                        disable=not cfg.get("progress", True))
+    summary: dict[str, Any] = {"run_dir": run_dir, "stopped": "max_epochs"}
+    try:
+        while epoch < max_epochs:
+            t0 = time.perf_counter()
+            new_carry, logs = epoch_fn(carry)
+            losses = np.asarray(logs["steps"]["loss_next_obs"])
+            dt = time.perf_counter() - t0
+            if not np.all(np.isfinite(losses)):
+                bad = int(np.argmax(~np.isfinite(losses)))
+                kept = f"the last good checkpoint (epoch {epoch}) is kept in {ckpt.directory}" if epoch else \
+                    "no checkpoint was written"
+                raise TrainingError(f"NaN/inf next-frame loss at step {epoch * steps_per_epoch + bad} (epoch "
+                                    f"{epoch + 1}); stopped, {kept}")
+            carry = new_carry
+            epoch += 1
+            scalars = _epoch_scalars(logs, xcfg)
+            scalars["steps_per_s"] = steps_per_epoch / dt
+            scalars["agent_steps_per_s"] = steps_per_epoch * num_envs / dt
+            if cfg.get("eval_every", 1) and epoch % int(cfg["eval_every"]) == 0:
+                scalars["test/next_frame_error"] = float(eval_fn(carry.xsrl.phi, carry.xsrl.omega))
+            stop = cfg["early_stopping"]["enabled"] and stopper.update(scalars["train/loss_next_obs"])
+            if not cfg["early_stopping"]["enabled"]:
+                stopper.history.append(scalars["train/loss_next_obs"])
+            step = epoch * steps_per_epoch
+            logger.scalars(step, scalars)
+            if cfg.get("recon_every", 1) and epoch % int(cfg["recon_every"]) == 0:
+                logger.image(step, "reconstruction", _reconstruction(carry, xcfg, spec))
+            if cfg.get("video_every", 0) and epoch % int(cfg["video_every"]) == 0 and xcfg.uses_policy:
+                logger.video(step, "discovery_policy", _policy_video(venv, carry, xcfg, spec,
+                                                                     int(cfg.get("video_steps", 100))))
+            ckpt.save(epoch, carry, {"epoch": epoch, "fingerprint": fingerprint,
+                                     "early_stopping": stopper.to_json()})
+            progress.update(steps_per_epoch, loss=f"{scalars['train/loss_next_obs']:.2f}")
+            if stop:
+                summary["stopped"] = "early_stopping"
+                break
+            if max_steps and step >= max_steps:
+                summary["stopped"] = "max_steps"
+                break
+    finally:
+        progress.close()
+        logger.close()
+        ckpt.close()
+    summary.update(epochs=epoch, steps=epoch * steps_per_epoch, final_loss=stopper.history[-1] if stopper.history
+                   else None, loss_history=stopper.history)
+    if epoch:
+        summary["test_next_frame_error"] = float(eval_fn(carry.xsrl.phi, carry.xsrl.omega))
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    return summary
+
+
+def _epoch_scalars(logs: dict, xcfg: xsrl.XSRLConfig) -> dict[str, float]:
+    steps, ep = logs["steps"], logs["epoch"]
+    out = {"train/loss_next_obs": float(np.mean(np.asarray(steps["loss_next_obs"]))),
+           "train/episodes_done": float(np.sum(np.asarray(steps["done"])))}
+    if xcfg.uses_policy:
+        mask = np.asarray(steps["pi/updated"])
+        for k, v in steps.items():
+            if k.startswith("pi/") and k != "pi/updated" and mask.any():
+                v = np.asarray(v)[mask]
+                if v.ndim == 2:
+                    for p in range(v.shape[1]):
+                        out[f"{k}{p + 1}"] = float(v[:, p].mean())
+                else:
+                    out[k] = float(v.mean())
+        for p, r in enumerate(np.asarray(ep["R_pi"])):
+            out[f"pi/R_pi{p + 1}"] = float(r)
+        if "reset_event" in ep:
+            out["pi/reset_event"] = float(ep["reset_event"])
+            out["pi/keep_first"] = float(ep["keep_first"])
+    return out
+
+
+def _reconstruction(carry: xsrl.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> np.ndarray:
+    """Agent 0: its current observation (top) and the prediction sigmoid(omega(s_t)) made for it (bottom),
+    the stacked frames side by side, uint8[2*64, n_stack*64, 3]."""
+    nets = xsrl.make_nets(xcfg, spec)
+    pred = jax.nn.sigmoid(nets.omega.apply(carry.xsrl.omega, carry.s[:1]))[0]  # [H, W, C]
+    obs = np.asarray(carry.env_state.obs["pixels"][0]).transpose(1, 2, 0)
+    pred = np.asarray(jnp.clip(pred * 255 + 0.5, 0, 255)).astype(np.uint8)
+    n = spec.n_stack
+    row = lambda x: np.concatenate([x[..., 3 * i:3 * i + 3] for i in range(n)], 1)  # noqa: E731
+    return np.concatenate([row(obs), row(pred)], 0)
+
+
+def _policy_video(venv, carry: xsrl.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spec, steps: int) -> np.ndarray:
+    """Frames of agent 0 (pi1) over ``steps`` decisions from a fresh episode, uint8[T, 64, 64, 3]."""
+    frames = _rollout_frames(venv.env, xcfg, spec, steps)(carry.xsrl, carry.key)
+    return np.asarray(frames)
+
+
+_ROLLOUTS: dict = {}
+
+
+def _rollout_frames(env, xcfg, spec, steps):
+    key = (id(env), steps)
+    if key not in _ROLLOUTS:
+        nets = xsrl.make_nets(xcfg, spec)
+        one = xsrl.XSRLConfig(**{**dataclasses.asdict(xcfg), "num_envs": xcfg.n_policies,
+                                 "pi_batch_size": xcfg.n_policies, "epoch_steps": xcfg.pi_update})
+
+        @jax.jit
+        def rollout(st, key):
+            k0, k1, k2 = jax.random.split(key, 3)
+            es = jax.vmap(env.reset)(jax.random.split(k0, one.num_envs))
+            s = xsrl.reset_state(nets, one, st.phi, xsrl.pixels_to_input(es.obs["pixels"]), k1, spec.action_dim)
+
+            def body(c, k):
+                es, s = c
+                a, _ = xsrl.act(nets, one, st, s, k, spec.action_dim)
+                o = xsrl.pixels_to_input(es.obs["pixels"])
+                es2 = jax.vmap(env.step)(es, a)
+                s2 = xsrl.phi_apply(nets, st.phi, o, s, a)
+                return (es2, s2), es2.obs["pixels"][0, -3:].transpose(1, 2, 0)
+
+            return jax.lax.scan(body, (es, s), jax.random.split(k2, steps))[1]
+
+        _ROLLOUTS[key] = rollout
+    return _ROLLOUTS[key]
+
+
+def main() -> None:
+    import hydra
+    from omegaconf import OmegaConf
+
+    @hydra.main(config_path="conf", config_name="config", version_base="1.3")
+    def _main(cfg) -> None:
+        summary = run(OmegaConf.to_container(cfg, resolve=True))
+        print(json.dumps({k: v for k, v in summary.items() if k != "loss_history"}, indent=1))
+
+    _main()
+
+
+if __name__ == "__main__":
+    main()

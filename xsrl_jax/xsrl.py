@@ -1,0 +1,524 @@
+"""XSRL as the original code runs it (spec 3, 4): state, initialisation and the jitted steps.
+
+One training step = every agent takes one env step and (phi, omega) take one Adam step on the next-frame loss.
+Every ``pi_sampling`` steps the intrinsic terms of the current transition are formed (inverse-model error, k-step
+learning-progress bonus against the frozen copy phi', policy entropy) and their gradients accumulated; every
+``pi_update`` steps the inverse model, the temperature and the policies take their Adam step and phi' <- phi. The
+parameters these gradients differentiate are constant inside the window, so summing per-sampling gradients equals
+the original's backward through its kept autograd graphs. Once per epoch the twin-policy reset rule runs.
+
+Everything here is a pure function; :func:`make_epoch` fuses an epoch (env steps and updates) into one ``lax.scan``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from xsrl_jax import networks as nw
+
+ALGOS = ("xsrl", "xsrl_maxent", "xsrl_random")
+Params = Any
+
+
+@dataclasses.dataclass(frozen=True)
+class XSRLConfig:
+    """Hyper-parameters (defaults: the original code, spec 3 and 0); ``algo`` picks the ablation."""
+
+    algo: str = "xsrl"
+    state_dim: int = 20  # README of the original: --state_dim 20 for every env (paper: 30 for the cheetah)
+    alpha_dim: int = 30
+    num_envs: int = 32
+    n_policies: int = 2  # resetPi: agents 0..B/2-1 follow pi1, the rest pi2
+    w_inverse: float = 0.5
+    w_lpb: float = 1.0
+    w_entropy: float = 0.0  # fixed entropy weight (MaxEnt: 1); ignored with auto_entropy
+    auto_entropy: bool = True
+    temp_init: float = 0.1
+    lr: float = 1e-4  # phi, omega
+    lr_explor: float = 1e-4  # inverse model, policies
+    lr_temp: float = 1e-4
+    pi_batch_size: int = 128
+    min_pi_update: int = 512
+    epoch_steps: int = 2048
+    state_noise: float = 0.02  # s_0 = phi(o_0, eps, 0), eps ~ N(0, 0.02^2)
+    state_init: str = "phi"  # 'phi' (code) or 'noise' (paper: s_0 ~ N(0, 0.02^2))
+    beta_hidden: tuple[int, ...] = (128, 256, 32)  # code; the paper's Table 3 says (128, 512, 32)
+    reset_margin: float = 0.05
+    reset_patience: int = 2
+    keep_first_after: int = 5
+    init: str = "torch"
+    impl: str = "auto"
+
+    def __post_init__(self):
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algo {self.algo!r}; valid algos: {list(ALGOS)}")
+        if self.state_init not in ("phi", "noise"):
+            raise ValueError(f"unknown state_init {self.state_init!r}; valid: ['phi', 'noise']")
+        if self.num_envs % self.n_policies:
+            raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of n_policies ({self.n_policies})")
+        if self.pi_batch_size % self.agents_per_policy:
+            raise ValueError(f"pi_batch_size ({self.pi_batch_size}) must be a multiple of the agents per policy "
+                             f"({self.agents_per_policy})")
+        if self.epoch_steps % self.pi_update:
+            raise ValueError(f"epoch_steps ({self.epoch_steps}) must be a multiple of the policy update interval "
+                             f"({self.pi_update})")
+
+    # spec 3.5, assert_args_XSRL
+    @property
+    def agents_per_policy(self) -> int:
+        return self.num_envs // self.n_policies
+
+    @property
+    def n_pi_samples(self) -> int:
+        return self.pi_batch_size // self.agents_per_policy
+
+    @property
+    def pi_update(self) -> int:
+        return max(self.n_pi_samples, self.min_pi_update)
+
+    @property
+    def pi_sampling(self) -> int:
+        return self.pi_update // self.n_pi_samples
+
+    @property
+    def uses_policy(self) -> bool:
+        return self.algo != "xsrl_random"
+
+    @property
+    def uses_entropy(self) -> bool:
+        return self.auto_entropy or self.w_entropy > 0
+
+    @property
+    def resets_policies(self) -> bool:
+        return self.n_policies == 2 and self.uses_policy
+
+
+def algo_config(algo: str, **overrides) -> XSRLConfig:
+    """The original's three runs (spec 0, 4): full XSRL, XSRL-MaxEnt, XSRL-random."""
+    presets = {
+        "xsrl": {},
+        "xsrl_maxent": dict(n_policies=1, w_inverse=0.0, w_lpb=0.0, w_entropy=1.0, auto_entropy=False),
+        "xsrl_random": dict(n_policies=1, w_inverse=0.0, w_lpb=0.0, w_entropy=0.0, auto_entropy=False),
+    }
+    if algo not in presets:
+        raise ValueError(f"unknown algo {algo!r}; valid algos: {list(presets)}")
+    return XSRLConfig(algo=algo, **{**presets[algo], **overrides})
+
+
+# ------------------------------------------------------------------------------------------------------------ state
+@struct.dataclass
+class Accum:
+    """What a policy-update window accumulates (zeroed after each update)."""
+
+    g_ext: Params  # sum of grads of w_I r_I + w_LPB r_LPB, per policy (stacked)
+    g_ent: Params  # sum of grads of r_H, per policy
+    g_iota: Params  # sum of grads of the inverse-model loss
+    r_inv: jax.Array  # [P] sums over samplings of per-sampling means
+    r_lpb: jax.Array  # [P]
+    r_ent: jax.Array  # [P]
+    loss_inv: jax.Array  # scalar
+
+
+@struct.dataclass
+class ResetCounters:
+    pi2_wins: jax.Array
+    pi1_wins: jax.Array
+    ties: jax.Array
+    keep_first_count: jax.Array
+    keep_first: jax.Array  # bool
+
+
+@struct.dataclass
+class XSRLState:
+    step: jax.Array  # env steps taken (int32)
+    phi: Params  # {'alpha', 'beta', 'gamma'}
+    omega: Params
+    srl_opt: optax.OptState
+    phi_old: Params  # phi', synced every pi_update steps
+    iota: Params
+    iota_opt: optax.OptState
+    pi: Params  # stacked over policies: leading axis n_policies
+    pi_opt: optax.OptState
+    log_temp: jax.Array
+    temp_opt: optax.OptState
+    acc: Accum
+    epoch_r: jax.Array  # [P] sum over the epoch's updates of R_i (w_I r_I/n + w_LPB r_LPB/n)
+    epoch_updates: jax.Array
+    counters: ResetCounters
+
+
+class Nets(NamedTuple):
+    alpha: Any
+    beta: Any
+    gamma: Any
+    omega: Any
+    inverse: Any
+    policy: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """What XSRL needs to know of an env."""
+
+    n_stack: int
+    action_dim: int
+    image_size: int = 64
+
+
+def make_nets(cfg: XSRLConfig, spec: Spec) -> Nets:
+    S, A = cfg.state_dim, spec.action_dim
+    return Nets(
+        alpha=nw.Alpha(out=cfg.alpha_dim, init=cfg.init, impl=cfg.impl),
+        beta=nw.MLP(hidden=tuple(cfg.beta_hidden), out=S + A, init=cfg.init),
+        gamma=nw.MLP(hidden=(128, 512, 128), out=S, init=cfg.init),
+        omega=nw.Omega(out_channels=3 * spec.n_stack, init=cfg.init, impl=cfg.impl),
+        inverse=nw.MLP(hidden=(128, 512, 128), out=A, init=cfg.init),
+        policy=nw.Policy(action_dim=A, init=cfg.init),
+    )
+
+
+def _optimizers(cfg: XSRLConfig):
+    # spec 3.7: Adam everywhere with PyTorch's defaults (b1 0.9, b2 0.999, eps 1e-8), no decay, no clipping
+    return optax.adam(cfg.lr), optax.adam(cfg.lr_explor), optax.adam(cfg.lr_temp)
+
+
+def _zeros_like(tree):
+    return jax.tree.map(jnp.zeros_like, tree)
+
+
+def init_policy(nets: Nets, cfg: XSRLConfig, key: jax.Array) -> Params:
+    return nets.policy.init(key, jnp.zeros((1, cfg.state_dim)))
+
+
+def init(cfg: XSRLConfig, spec: Spec, key: jax.Array) -> XSRLState:
+    """Fresh parameters and optimiser states."""
+    nets = make_nets(cfg, spec)
+    S, A, C = cfg.state_dim, spec.action_dim, 3 * spec.n_stack
+    k = jax.random.split(key, 6)
+    o = jnp.zeros((1, spec.image_size, spec.image_size, C))
+    phi = {"alpha": nets.alpha.init(k[0], o), "beta": nets.beta.init(k[1], jnp.zeros((1, S + A))),
+           "gamma": nets.gamma.init(k[2], jnp.zeros((1, cfg.alpha_dim + S + A)))}
+    omega = nets.omega.init(k[3], jnp.zeros((1, S)))
+    iota = nets.inverse.init(k[4], jnp.zeros((1, 2 * S)))
+    pi = jax.vmap(lambda kk: init_policy(nets, cfg, kk))(jax.random.split(k[5], cfg.n_policies))
+    srl_tx, ex_tx, temp_tx = _optimizers(cfg)
+    log_temp = jnp.asarray(math.log(cfg.temp_init), jnp.float32)
+    P = cfg.n_policies
+    acc = Accum(g_ext=_zeros_like(pi), g_ent=_zeros_like(pi), g_iota=_zeros_like(iota), r_inv=jnp.zeros(P),
+                r_lpb=jnp.zeros(P), r_ent=jnp.zeros(P), loss_inv=jnp.zeros(()))
+    zero = jnp.zeros((), jnp.int32)
+    return XSRLState(
+        step=zero, phi=phi, omega=omega, srl_opt=srl_tx.init((phi, omega)), phi_old=phi, iota=iota,
+        iota_opt=ex_tx.init(iota), pi=pi, pi_opt=jax.vmap(ex_tx.init)(pi), log_temp=log_temp,
+        temp_opt=temp_tx.init(log_temp), acc=acc, epoch_r=jnp.zeros(P), epoch_updates=zero,
+        counters=ResetCounters(zero, zero, zero, zero, jnp.zeros((), bool)))
+
+
+# --------------------------------------------------------------------------------------------------- the model
+def pixels_to_input(pixels: jax.Array) -> jax.Array:
+    """uint8[B, C, H, W] (env layout) -> float32[B, H, W, C] in [0, 1] (network layout)."""
+    return pixels.transpose(0, 2, 3, 1).astype(jnp.float32) / 255.0
+
+
+def phi_apply(nets: Nets, phi: Params, o: jax.Array, s: jax.Array, a: jax.Array, alpha_out=None) -> jax.Array:
+    """s_{t+1} = gamma([alpha(o_t), beta([s_t, a_t])]). o: float32[B, H, W, C], s: [B, S], a: [B, A]."""
+    if alpha_out is None:
+        alpha_out = nets.alpha.apply(phi["alpha"], o)
+    b = nets.beta.apply(phi["beta"], jnp.concatenate([s, a], -1))
+    return nets.gamma.apply(phi["gamma"], jnp.concatenate([alpha_out, b], -1))
+
+
+def reset_state(nets: Nets, cfg: XSRLConfig, phi: Params, o: jax.Array, key: jax.Array, action_dim: int):
+    """spec 3.1: s_0 = phi(o_0, eps, 0) with eps ~ N(0, 0.02^2) (or the paper's s_0 = eps)."""
+    eps = cfg.state_noise * jax.random.normal(key, (o.shape[0], cfg.state_dim))
+    if cfg.state_init == "noise":
+        return eps
+    return phi_apply(nets, phi, o, eps, jnp.zeros((o.shape[0], action_dim)))
+
+
+def next_frame_loss(nets: Nets, phi: Params, omega: Params, o: jax.Array, s: jax.Array, a: jax.Array,
+                    o_next: jax.Array, n_stack: int):
+    """spec 3.4 Eq. 10: per-image sum of squared errors of sigmoid(omega(s_{t+1})) vs o_{t+1}, batch mean, / n_stack.
+
+    Returns (loss, s_{t+1})."""
+    s_next = phi_apply(nets, phi, o, s, a)
+    pred = jax.nn.sigmoid(nets.omega.apply(omega, s_next))
+    err = jnp.sum((pred - o_next) ** 2, axis=(1, 2, 3))
+    return jnp.mean(err) / n_stack, s_next
+
+
+def tanh_gaussian(mu: jax.Array, log_std: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """spec 3.3: a = tanh(mu + sigma eps) and its log-density with the tanh correction (eps 1e-6)."""
+    x = mu + jnp.exp(log_std) * eps
+    a = jnp.tanh(x)
+    logp = (jnp.sum(-0.5 * eps**2 - log_std, -1) - 0.5 * mu.shape[-1] * math.log(2 * math.pi)
+            - jnp.sum(jnp.log(1 - a**2 + 1e-6), -1))
+    return a, logp
+
+
+def _per_policy(x: jax.Array, n_policies: int) -> jax.Array:
+    """[B, ...] -> [P, B/P, ...]: agents are assigned to policies in contiguous blocks."""
+    return x.reshape((n_policies, -1) + x.shape[1:])
+
+
+def act(nets: Nets, cfg: XSRLConfig, state: XSRLState, s: jax.Array, key: jax.Array, action_dim: int):
+    """Actions of every agent from its policy (or uniform for XSRL-random).
+
+    Returns (a: float32[B, A], eps: float32[B, A] the Gaussian noise behind a, for the later reparametrisation)."""
+    B = s.shape[0]
+    if not cfg.uses_policy:
+        a = jax.random.uniform(key, (B, action_dim), minval=-1.0, maxval=1.0)
+        return a, jnp.zeros_like(a)
+    eps = jax.random.normal(key, (B, action_dim))
+    s_p, e_p = _per_policy(s, cfg.n_policies), _per_policy(eps, cfg.n_policies)
+
+    def one(pi, s_i, e_i):
+        mu, log_std = nets.policy.apply(pi, s_i)
+        return tanh_gaussian(mu, log_std, e_i)[0]
+
+    a = jax.vmap(one)(state.pi, s_p, e_p).reshape(B, action_dim)
+    return a, eps
+
+
+# ------------------------------------------------------------------------------------------------------ updates
+def srl_update(nets: Nets, cfg: XSRLConfig, n_stack: int, state: XSRLState, o, s, a, o_next):
+    """One Adam step of (phi, omega) on the current B transitions. Returns (state, loss, s_{t+1} before the step)."""
+    srl_tx, _, _ = _optimizers(cfg)
+
+    def loss_fn(params):
+        phi, omega = params
+        return next_frame_loss(nets, phi, omega, o, s, a, o_next, n_stack)
+
+    (loss, s_next), grads = jax.value_and_grad(loss_fn, has_aux=True)((state.phi, state.omega))
+    updates, opt = srl_tx.update(grads, state.srl_opt, (state.phi, state.omega))
+    phi, omega = optax.apply_updates((state.phi, state.omega), updates)
+    return state.replace(phi=phi, omega=omega, srl_opt=opt), loss, s_next
+
+
+def sample_intrinsic(nets: Nets, cfg: XSRLConfig, state: XSRLState, o, s, s_next, a, eps) -> XSRLState:
+    """spec 3.4 sampling: the intrinsic terms of the current transition and their gradients, accumulated.
+
+    o: float32[B, H, W, C] = o_t; s, s_next: [B, S] constants; a: the executed actions [B, A]; eps: their noise.
+    """
+    P, n = cfg.n_policies, cfg.agents_per_policy
+    B = s.shape[0]
+    acc = state.acc
+    use_inv, use_lpb = cfg.w_inverse > 0, cfg.w_lpb > 0
+    a_hat = jnp.zeros_like(a)
+    if use_inv:
+        x_inv = jnp.concatenate([s, s_next], -1)  # input order (s_t, s_{t+1}) as the code
+
+        def inv_loss(iota):
+            a_pred = nets.inverse.apply(iota, x_inv)
+            return jnp.sum((a_pred - a) ** 2) / B, a_pred  # sum over agents and action dims / 32
+
+        (loss_inv, a_hat), g_iota = jax.value_and_grad(inv_loss, has_aux=True)(state.iota)
+        acc = acc.replace(g_iota=jax.tree.map(jnp.add, acc.g_iota, g_iota), loss_inv=acc.loss_inv + loss_inv)
+    a_hat = jax.lax.stop_gradient(a_hat)
+    if use_lpb:  # current phi (already updated at this step) with alpha detached, and the frozen phi'
+        alpha_now = jax.lax.stop_gradient(nets.alpha.apply(state.phi["alpha"], o))
+        s_old = phi_apply(nets, state.phi_old, o, s, a)
+    else:
+        alpha_now = s_old = jnp.zeros((B, 1))
+
+    def terms(pi, s_i, e_i, a_hat_i, alpha_i, s_old_i):
+        mu, log_std = nets.policy.apply(pi, s_i)
+        a_th, logp = tanh_gaussian(mu, log_std, e_i)  # a(theta): same value as the executed action
+        r_inv = jnp.sum((a_hat_i - a_th) ** 2) / n if use_inv else 0.0
+        if use_lpb:
+            s_new = phi_apply(nets, state.phi, None, s_i, a_th, alpha_out=alpha_i)
+            r_lpb = jnp.sum((s_old_i - s_new) ** 2) / n
+        else:
+            r_lpb = 0.0
+        r_ent = -jnp.mean(logp)
+        ext = cfg.w_inverse * r_inv + cfg.w_lpb * r_lpb
+        return ext, (r_inv, r_lpb, r_ent)
+
+    def grads(pi, *xs):
+        (_, (r_inv, r_lpb, r_ent)), g_ext = jax.value_and_grad(terms, has_aux=True)(pi, *xs)
+        if cfg.uses_entropy:
+            g_ent = jax.grad(lambda p: terms(p, *xs)[1][2])(pi)
+        else:
+            g_ent = _zeros_like(pi)
+        return g_ext, g_ent, jnp.asarray(r_inv, jnp.float32), jnp.asarray(r_lpb, jnp.float32), r_ent
+
+    split = lambda x: _per_policy(x, P)  # noqa: E731
+    g_ext, g_ent, r_inv, r_lpb, r_ent = jax.vmap(grads)(
+        state.pi, split(s), split(eps), split(a_hat), split(alpha_now), split(s_old))
+    acc = acc.replace(g_ext=jax.tree.map(jnp.add, acc.g_ext, g_ext), g_ent=jax.tree.map(jnp.add, acc.g_ent, g_ent),
+                      r_inv=acc.r_inv + r_inv, r_lpb=acc.r_lpb + r_lpb, r_ent=acc.r_ent + r_ent)
+    return state.replace(acc=acc)
+
+
+def policy_update(nets: Nets, cfg: XSRLConfig, state: XSRLState, action_dim: int) -> tuple[XSRLState, dict]:
+    """spec 3.4 update, in the code's order: inverse model, temperature, phi' <- phi, policies; zero accumulators."""
+    _, ex_tx, temp_tx = _optimizers(cfg)
+    acc = state.acc
+    iota, iota_opt = state.iota, state.iota_opt
+    if cfg.w_inverse > 0:
+        upd, iota_opt = ex_tx.update(acc.g_iota, iota_opt, iota)
+        iota = optax.apply_updates(iota, upd)
+    temp = jnp.exp(state.log_temp)  # the temperature used is the one before its update
+    log_temp, temp_opt = state.log_temp, state.temp_opt
+    if cfg.auto_entropy:
+        target = -float(action_dim)  # H_bar = -A
+        g = jnp.exp(log_temp) * (acc.r_ent[0] - cfg.n_pi_samples * target)  # d/dlogT of exp(logT)(r_H1 - n H_bar)
+        upd, temp_opt = temp_tx.update(g, temp_opt, log_temp)
+        log_temp = optax.apply_updates(log_temp, upd)
+        w_ent = temp
+    else:
+        w_ent = cfg.w_entropy
+    # L_pi = -(w_I r_I + w_LPB r_LPB + w_H r_H): its gradient from the accumulated ones
+    g_pi = jax.tree.map(lambda e, h: -(e + w_ent * h), acc.g_ext, acc.g_ent)
+    upd, pi_opt = jax.vmap(ex_tx.update)(g_pi, state.pi_opt, state.pi)
+    pi = optax.apply_updates(state.pi, upd)
+    n = cfg.n_pi_samples
+    r_i = cfg.w_inverse * acc.r_inv / n + cfg.w_lpb * acc.r_lpb / n  # the reset rule's R_i terms
+    logs = {"loss_inverse": acc.loss_inv / n, "r_inverse": acc.r_inv / n, "r_lpb": acc.r_lpb / n,
+            "entropy": acc.r_ent / n, "temperature": temp}
+    zero_acc = Accum(g_ext=_zeros_like(acc.g_ext), g_ent=_zeros_like(acc.g_ent), g_iota=_zeros_like(acc.g_iota),
+                     r_inv=jnp.zeros_like(acc.r_inv), r_lpb=jnp.zeros_like(acc.r_lpb),
+                     r_ent=jnp.zeros_like(acc.r_ent), loss_inv=jnp.zeros_like(acc.loss_inv))
+    state = state.replace(iota=iota, iota_opt=iota_opt, log_temp=log_temp, temp_opt=temp_opt, phi_old=state.phi,
+                          pi=pi, pi_opt=pi_opt, acc=zero_acc, epoch_r=state.epoch_r + r_i,
+                          epoch_updates=state.epoch_updates + 1)
+    return state, logs
+
+
+# ----------------------------------------------------------------------------------------------- the reset rule
+NONE, PI2_BETTER, PI1_BETTER, TIE = 0, 1, 2, 3
+EVENTS = {NONE: "none", PI2_BETTER: "pi2_better", PI1_BETTER: "pi1_better", TIE: "tie"}
+
+
+def reset_decision(c: ResetCounters, r1: jax.Array, r2: jax.Array, margin: float = 0.05, patience: int = 2,
+                   keep_first_after: int = 5) -> tuple[ResetCounters, jax.Array, jax.Array]:
+    """spec 3.6: once per epoch, compare the policies' mean intrinsic rewards with a 5 % margin.
+
+    Returns (counters, event, copy_first): event is what reached its patience (NONE, PI2_BETTER, PI1_BETTER, TIE);
+    copy_first says pi2 <- pi1 instead of re-creating pi2 (the keep-first-policy rule)."""
+    f = lambda x: x * (1 - jnp.sign(x) * margin)  # noqa: E731
+    z = jnp.zeros((), jnp.int32)
+    pi2 = f(r2) > r1
+    pi1 = ~pi2 & (f(r1) > r2)
+    tie = ~pi2 & ~pi1 & ~c.keep_first  # under keep-first, ties stop counting
+    p2 = jnp.where(pi2, c.pi2_wins + 1, jnp.where(pi1 | tie, z, c.pi2_wins))
+    p1 = jnp.where(pi1, c.pi1_wins + 1, jnp.where(pi2 | tie, z, c.pi1_wins))
+    tt = jnp.where(tie, c.ties + 1, jnp.where(pi2 | pi1, z, c.ties))
+    event = jnp.where(p2 >= patience, PI2_BETTER, jnp.where(p1 >= patience, PI1_BETTER,
+                                                              jnp.where(tt >= patience, TIE, NONE)))
+    kcount = jnp.where(event == PI1_BETTER, c.keep_first_count + 1,
+                       jnp.where(event == PI2_BETTER, z, c.keep_first_count))
+    keep = jnp.where(event == PI2_BETTER, False, c.keep_first | (kcount >= keep_first_after))
+    copy_first = (event == PI1_BETTER) & keep
+    fired = event != NONE
+    counters = ResetCounters(jnp.where(fired, z, p2), jnp.where(fired, z, p1), jnp.where(fired, z, tt), kcount,
+                             keep)
+    return counters, event.astype(jnp.int32), copy_first
+
+
+def epoch_end(nets: Nets, cfg: XSRLConfig, state: XSRLState, key: jax.Array) -> tuple[XSRLState, dict]:
+    """The once-per-epoch policy reset (twin policies only) and the epoch's R_i; zeroes the epoch sums."""
+    r = state.epoch_r / jnp.maximum(state.epoch_updates, 1)
+    logs = {"R_pi": r}
+    if cfg.resets_policies:
+        _, ex_tx, _ = _optimizers(cfg)
+        counters, event, copy_first = reset_decision(state.counters, r[0], r[1], cfg.reset_margin,
+                                                     cfg.reset_patience, cfg.keep_first_after)
+        fresh = init_policy(nets, cfg, key)
+        pi1, pi2 = jax.tree.map(lambda x: x[0], state.pi), jax.tree.map(lambda x: x[1], state.pi)
+        o1, o2 = jax.tree.map(lambda x: x[0], state.pi_opt), jax.tree.map(lambda x: x[1], state.pi_opt)
+        new1 = _select(event == PI2_BETTER, pi2, pi1)  # pi1 takes pi2's weights (with a new Adam)
+        opt1 = _select(event == PI2_BETTER, ex_tx.init(pi2), o1)
+        new2 = _select(event == NONE, pi2, _select(copy_first, pi1, fresh))  # only pi2 is ever re-initialised
+        opt2 = _select(event == NONE, o2, ex_tx.init(new2))
+        stack = lambda a, b: jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)  # noqa: E731
+        state = state.replace(pi=stack(new1, new2), pi_opt=stack(opt1, opt2), counters=counters)
+        logs.update(reset_event=event, reset_copy_first=copy_first, keep_first=counters.keep_first)
+    return state.replace(epoch_r=jnp.zeros_like(state.epoch_r), epoch_updates=jnp.zeros_like(state.epoch_updates)), logs
+
+
+def _select(pred: jax.Array, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+# ------------------------------------------------------------------------------------------------ the epoch scan
+@struct.dataclass
+class Carry:
+    """Everything an epoch carries: learner state, env state, recurrent states s_t, key."""
+
+    xsrl: XSRLState
+    env_state: Any
+    s: jax.Array  # [B, S]
+    key: jax.Array
+
+
+def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry, dict]]:
+    """One training step: act, env step, phi/omega update, sampling/updates on their schedules, state resets."""
+    nets = make_nets(cfg, spec)
+    A = spec.action_dim
+    n_stack = spec.n_stack
+
+    def step(carry: Carry) -> tuple[Carry, dict]:
+        key, k_act, k_reset = jax.random.split(carry.key, 3)
+        st = carry.xsrl
+        o_t = pixels_to_input(carry.env_state.obs["pixels"])
+        a, eps = act(nets, cfg, st, carry.s, k_act, A)
+        env_state = env.step(carry.env_state, a)
+        o_next = pixels_to_input(env_state.info["last_obs"]["pixels"])  # o_{t+1}, before any auto-reset
+        st, loss, s_next = srl_update(nets, cfg, n_stack, st, o_t, carry.s, a, o_next)
+        st = st.replace(step=st.step + 1)
+        logs = {"loss_next_obs": loss}
+        if cfg.uses_policy:
+            st = jax.lax.cond(st.step % cfg.pi_sampling == 0,
+                              lambda x: sample_intrinsic(nets, cfg, x, o_t, carry.s, s_next, a, eps),
+                              lambda x: x, st)
+
+            def upd(x):
+                return policy_update(nets, cfg, x, A)
+
+            dummy = jax.eval_shape(upd, st)[1]
+            st, ulogs = jax.lax.cond(st.step % cfg.pi_update == 0, upd,
+                                     lambda x: (x, jax.tree.map(lambda d: jnp.zeros(d.shape, d.dtype), dummy)), st)
+            logs.update({f"pi/{k}": v for k, v in ulogs.items()})
+            logs["pi/updated"] = st.step % cfg.pi_update == 0
+        done = env_state.done > 0
+        o_new = pixels_to_input(env_state.obs["pixels"])
+        s_new = jax.lax.cond(jnp.any(done),
+                             lambda: jnp.where(done[:, None], reset_state(nets, cfg, st.phi, o_new, k_reset, A),
+                                               s_next),
+                             lambda: s_next)
+        logs["done"] = done.sum()
+        return Carry(st, env_state, s_new, key), logs
+
+    return step
+
+
+def make_epoch(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry, dict]]:
+    """A whole epoch (``epoch_steps`` training steps, then the reset rule) as one jittable function."""
+    step = make_step(env, cfg, spec)
+    nets = make_nets(cfg, spec)
+
+    def epoch(carry: Carry) -> tuple[Carry, dict]:
+        carry, logs = jax.lax.scan(lambda c, _: step(c), carry, None, length=cfg.epoch_steps)
+        key, k = jax.random.split(carry.key)
+        st, elogs = epoch_end(nets, cfg, carry.xsrl, k)
+        return carry.replace(xsrl=st, key=key), {"steps": logs, "epoch": elogs}
+
+    return epoch
+
+
+def init_carry(env, cfg: XSRLConfig, spec: Spec, key: jax.Array) -> Carry:
+    """Learner state, env reset and s_0 of every agent."""
+    nets = make_nets(cfg, spec)
+    k_init, k_env, k_s, k_run = jax.random.split(key, 4)
+    st = init(cfg, spec, k_init)
+    env_state = env.reset(k_env)
+    s0 = reset_state(nets, cfg, st.phi, pixels_to_input(env_state.obs["pixels"]), k_s, spec.action_dim)
+    return Carry(st, env_state, s0, k_run)
