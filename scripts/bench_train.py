@@ -1,0 +1,106 @@
+"""XSRL training speed next to the env alone and the networks alone, at the same number of agents B.
+
+    python scripts/bench_train.py --envs cheetah --batch 32 --steps 64 --json runs/bench_train_cpu.json   # CPU
+    python scripts/bench_train.py --batch 32 256 1024 4096 --steps 512 --json $OUT/bench_train.json       # GPU
+
+Rates (after compilation; median of ``--repeats`` timed calls of a jitted ``lax.scan`` over ``--steps`` steps):
+- ``train``: XSRL training steps/s (``xsrl.make_step``: act, env step, the (phi, omega) Adam step, the intrinsic
+  sampling every ``pi_sampling`` steps and the policy update every ``pi_update`` steps, state resets);
+- ``env``: ``VecEnv.step`` alone with random actions;
+- ``nets``: the (phi, omega) forward + backward + Adam step alone on a fixed batch of B transitions.
+The timed window starts at step 0, so it contains steps/64 samplings (and, with --steps 512, one policy update).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
+import envs_mjx
+from xsrl_jax import networks, xsrl
+
+
+def timed(fn, *args, repeats: int) -> float:
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[str, float]:
+    venv = envs_mjx.make(name, num_envs=batch, check_actions=False)
+    cfg = xsrl.XSRLConfig(num_envs=batch, impl=impl, pi_batch_size=max(128, batch // 2))
+    spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size)
+    carry = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0))
+    step = xsrl.make_step(venv, cfg, spec)
+
+    @jax.jit
+    def train(carry):
+        return jax.lax.scan(lambda c, _: step(c), carry, None, length=steps)[0]
+
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, venv.action_size), minval=-1, maxval=1)
+
+    @jax.jit
+    def env_only(state, actions):
+        return jax.lax.scan(lambda s, a: (venv.step(s, a), None), state, actions)[0]
+
+    nets = xsrl.make_nets(cfg, spec)
+    o = xsrl.pixels_to_input(carry.env_state.obs["pixels"])
+    a = actions[0]
+
+    @jax.jit
+    def nets_only(st):
+        def body(st, _):
+            st, loss, _ = xsrl.srl_update(nets, cfg, spec.n_stack, st, o, carry.s, a, o)
+            return st, loss
+        return jax.lax.scan(body, st, None, length=steps)
+
+    t_train = timed(train, carry, repeats=repeats)
+    t_env = timed(env_only, carry.env_state, actions, repeats=repeats)
+    t_nets = timed(nets_only, carry.xsrl, repeats=repeats)
+    return {"train_steps_per_s": steps / t_train, "train_agent_steps_per_s": batch * steps / t_train,
+            "env_steps_per_s": steps / t_env, "nets_steps_per_s": steps / t_nets,
+            "train_ms": 1e3 * t_train / steps, "env_ms": 1e3 * t_env / steps, "nets_ms": 1e3 * t_nets / steps,
+            "pi_sampling": cfg.pi_sampling, "pi_update": cfg.pi_update,
+            "impl": networks.resolve_impl(impl)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="*", default=envs_mjx.names(), choices=envs_mjx.names())
+    p.add_argument("--batch", nargs="*", type=int, default=[32])
+    p.add_argument("--steps", type=int, default=64)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--impl", default="auto", choices=["auto", "lax", "fast"])
+    p.add_argument("--json", default=None)
+    args = p.parse_args()
+    dev = jax.devices()[0]
+    meta = {"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
+            "python": platform.python_version(), "steps": args.steps}
+    print(json.dumps(meta))
+    print(f"{'env':9s} {'B':>5s} {'train ms':>9s} {'env ms':>8s} {'nets ms':>8s} {'train/env':>9s} "
+          f"{'train steps/s':>13s} {'agent-steps/s':>14s}")
+    rows = []
+    for name in args.envs:
+        for batch in args.batch:
+            r = bench(name, batch, args.steps, args.repeats, args.impl)
+            rows.append({"env": name, "batch": batch, **r})
+            print(f"{name:9s} {batch:5d} {r['train_ms']:9.1f} {r['env_ms']:8.1f} {r['nets_ms']:8.1f} "
+                  f"{r['train_ms'] / r['env_ms']:9.2f} {r['train_steps_per_s']:13.1f} "
+                  f"{r['train_agent_steps_per_s']:14,.0f}", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"meta": meta, "rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
