@@ -242,13 +242,16 @@ def _normal(gtype: int, p, size):
     return tuple(jnp.where(ax, jnp.sign(p[i]), 0.0) for i, ax in enumerate((ax0, ax1, ax2)))
 
 
+WINNER_METHODS = ("auto", "matmul", "gather")
+
+
 def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.Array, cam_pos: jax.Array,
-           cam_mat: jax.Array) -> tuple[jax.Array, jax.Array]:
+           cam_mat: jax.Array, winner: str = "auto") -> tuple[jax.Array, jax.Array]:
     """Renders one image (``vmap`` it for a batch).
 
     Every geom is unrolled at trace time with its type and size as constants, and the nearest hit is kept in
-    running ``where``s, so the whole image is a few fused elementwise loops over the pixels (no [P, G] buffers,
-    no gathers).
+    running ``where``s, so the hit search is one fused elementwise loop over the pixels (no [G, P] buffer); the
+    winner's normal and colour are then computed once per pixel.
 
     Args:
       scene: static scene from :func:`make_scene`.
@@ -257,6 +260,10 @@ def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.
       geom_xmat: float32[ngeom, 3, 3] world orientations (``mjx.Data.geom_xmat``).
       cam_pos: float32[3] camera position; cam_mat: float32[3, 3] camera frame (columns x right, y up, z back),
         as ``mjx.Data.cam_xpos[i]`` / ``cam_xmat[i]``.
+      winner: how each pixel fetches its geom's frame, size and colour: 'matmul' (one-hot times a small table:
+        fastest on XLA:CPU, where per-pixel gathers are slow), 'gather' (an indexed read that fuses into the
+        shading kernel: fastest on GPUs, where the matmul's [F, P] buffer costs memory traffic), or 'auto' (by
+        backend). Both give the same image.
 
     Returns:
       rgb uint8[H, W, 3] and seg int32[H, W] (MuJoCo geom id of the visible geom, -1 for the sky).
@@ -279,15 +286,22 @@ def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.
         best_t = jnp.minimum(ts[k], best_t)
     hit = best_t < _INF * 0.5
 
-    # the winner's frame, size and colour: a small per-geom table [F, G] times the one-hot [G, P] (a dense matmul
-    # is much faster than a per-pixel gather), laid out [F, P] so every field is a contiguous row
+    # the winner's frame, size and colour from a small per-geom table [F, G], laid out [F, P] so every field is a
+    # contiguous row
     t_hit = jnp.where(hit, best_t, 0.0)
     n_geom = scene.num_geoms
     table = jnp.concatenate([geom_xpos[scene.geom_ids].T, geom_xmat[scene.geom_ids].reshape(n_geom, 9).T,
                              jnp.asarray(scene.size.T), jnp.asarray(scene.rgb.T),
                              jnp.asarray(np.eye(len(_HIT), dtype=np.float32)[scene.type_slot].T)], 0)
-    onehot = (kk[None, :] == jnp.arange(n_geom)[:, None]).astype(table.dtype)  # [G, P]
-    w = jnp.matmul(table, onehot, precision=jax.lax.Precision.HIGHEST)  # [F, P]; exact (no TF32 on GPUs)
+    if winner not in WINNER_METHODS:
+        raise ValueError(f"unknown winner method {winner!r}; valid: {list(WINNER_METHODS)}")
+    if winner == "auto":
+        winner = "matmul" if jax.default_backend() == "cpu" else "gather"
+    if winner == "matmul":
+        onehot = (kk[None, :] == jnp.arange(n_geom)[:, None]).astype(table.dtype)  # [G, P]
+        w = jnp.matmul(table, onehot, precision=jax.lax.Precision.HIGHEST)  # [F, P]; exact (no TF32 on GPUs)
+    else:
+        w = jnp.take(table, kk, axis=1, mode="clip")  # [F, P]
     mat_w = lambda i, j: w[3 + 3 * i + j]  # noqa: E731  (row i, column j of the winner's rotation)
     size = (w[12], w[13], w[14])
     rel = [cam_pos[i] + t_hit * d[i] - w[i] for i in range(3)]

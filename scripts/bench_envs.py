@@ -20,8 +20,6 @@ import statistics
 import time
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
 import envs_mjx
 from envs_mjx import render as rnd
@@ -38,7 +36,8 @@ def timed(fn, *args, repeats: int) -> float:
     return statistics.median(times)
 
 
-def bench_env(name: str, batch: int, steps: int, repeats: int) -> dict[str, float]:
+def bench_env(name: str, batch: int, steps: int, repeats: int, parts=("env", "physics", "render"),
+              winners=("auto",)) -> dict[str, float]:
     venv = envs_mjx.make(name, mode="task", num_envs=batch, check_actions=False)
     env = venv.env
     state = jax.jit(venv.reset)(jax.random.PRNGKey(0))
@@ -57,24 +56,29 @@ def bench_env(name: str, batch: int, steps: int, repeats: int) -> dict[str, floa
     def physics_rollout(data, actions):
         return jax.lax.scan(lambda d, a: (jax.vmap(decision_physics)(d, a), None), data, actions)[0]
 
-    t_env = timed(env_rollout, state, actions, repeats=repeats)
-    t_phys = timed(physics_rollout, state.pipeline_state, actions, repeats=repeats)
-    out = {"env": batch * steps / t_env, "physics": batch * steps / t_phys}
+    out = {}
+    if "env" in parts:
+        out["env"] = batch * steps / timed(env_rollout, state, actions, repeats=repeats)
+    if "physics" in parts:
+        out["physics"] = batch * steps / timed(physics_rollout, state.pipeline_state, actions, repeats=repeats)
+    if "render" not in parts:
+        return out
+    # renderer alone, on the states of a short rollout of the physics
+    data = physics_rollout(state.pipeline_state, actions[: min(steps, 4)])
+    for winner in winners:
+        for size in (64, 96):
+            rays = rnd.camera_rays(size, size, env.config.fovy)
 
-    # renderer alone, on the states of a short rollout
-    data = env_rollout(state, actions[: min(steps, 4)]).pipeline_state
-    for size in (64, 96):
-        rays = rnd.camera_rays(size, size, env.config.fovy)
+            @jax.jit
+            def render_batch(data, rays=rays, winner=winner):
+                def one(d):
+                    pos, mat = env.camera(d)
+                    return rnd.render(env.scene, rays, d.geom_xpos, d.geom_xmat, pos, mat, winner=winner)[0]
 
-        @jax.jit
-        def render_batch(data, rays=rays):
-            def one(d):
-                pos, mat = env.camera(d)
-                return rnd.render(env.scene, rays, d.geom_xpos, d.geom_xmat, pos, mat)[0]
+                return jax.vmap(one)(data)
 
-            return jax.vmap(one)(data)
-
-        out[f"render{size}"] = batch / timed(render_batch, data, repeats=repeats)
+            tag = "" if winner == "auto" else f"_{winner}"
+            out[f"render{size}{tag}"] = batch / timed(render_batch, data, repeats=repeats)
     return out
 
 
@@ -84,6 +88,8 @@ def main() -> None:
     p.add_argument("--batch", nargs="*", type=int, default=[1, 8, 32, 128])
     p.add_argument("--steps", type=int, default=10, help="decisions per timed call")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--parts", nargs="*", default=["env", "physics", "render"], choices=["env", "physics", "render"])
+    p.add_argument("--winners", nargs="*", default=["auto"], choices=list(rnd.WINNER_METHODS))
     p.add_argument("--json", default=None)
     args = p.parse_args()
     dev = jax.devices()[0]
@@ -92,14 +98,14 @@ def main() -> None:
             "machine": platform.machine(), "cpus": __import__("os").cpu_count()}
     print(json.dumps(meta))
     rows = []
-    print(f"{'env':9s} {'B':>6s} {'env agent-steps/s':>18s} {'physics':>12s} {'env/physics':>12s} "
-          f"{'render64 img/s':>15s} {'render96 img/s':>15s}")
     for name in args.envs:
         for batch in args.batch:
-            r = bench_env(name, batch, args.steps, args.repeats)
+            r = bench_env(name, batch, args.steps, args.repeats, tuple(args.parts), tuple(args.winners))
+            if "env" in r and "physics" in r:
+                r["env_over_physics"] = r["env"] / r["physics"]
             rows.append({"env": name, "batch": batch, **r})
-            print(f"{name:9s} {batch:6d} {r['env']:18,.0f} {r['physics']:12,.0f} {r['env'] / r['physics']:12.2f} "
-                  f"{r['render64']:15,.0f} {r['render96']:15,.0f}", flush=True)
+            print(f"{name:9s} B={batch:<6d} " + "  ".join(f"{k}={v:,.2f}" if k == "env_over_physics" else
+                                                          f"{k}={v:,.0f}" for k, v in r.items()), flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"meta": meta, "rows": rows}, f, indent=1)

@@ -120,3 +120,15 @@ def test_unsupported_geom_is_refused():
       <worldbody><geom type="hfield" hfield="h"/></worldbody></mujoco>""")
     with pytest.raises(ValueError, match=r"type .* cannot draw.*box.*capsule"):
         rnd.make_scene(m)
+
+
+def test_matmul_and_gather_winners_give_the_same_image(scene):
+    m, d, fn, args, rgb, seg = scene
+    sc = rnd.make_scene(m, checker=rnd.Checker(cell=1.0, rgb1=(0.5, 0.5, 0.5), rgb2=(1.0, 1.0, 1.0)))
+    rays = rnd.camera_rays(H, W, 60.0)
+    for winner in ("matmul", "gather"):
+        rgb_w, seg_w = jax.jit(lambda *a, w=winner: rnd.render(sc, rays, *a, winner=w))(*args)
+        np.testing.assert_array_equal(np.asarray(rgb_w), rgb)
+        np.testing.assert_array_equal(np.asarray(seg_w), seg)
+    with pytest.raises(ValueError, match="unknown winner method"):
+        rnd.render(sc, rays, *args, winner="scan")
