@@ -399,10 +399,9 @@ class Policy(nn.Module):
         return mu, jnp.clip(ls, LOG_STD_MIN, LOG_STD_MAX)
 
 
-def sample_action(mu: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Reparametrised tanh-Gaussian sample (spec 3.3): a = tanh(mu + sigma*eps), and its log-density (original formula,
-    including the +1e-6 inside the log of the tanh Jacobian)."""
-    eps = jax.random.normal(key, mu.shape, mu.dtype)
+def tanh_gaussian(mu: jax.Array, log_std: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """a = tanh(mu + sigma*eps) for given noise eps, and its log-density (spec 3.3, the original formula including
+    the +1e-6 inside the log of the tanh Jacobian)."""
     x = mu + jnp.exp(log_std) * eps
     a = jnp.tanh(x)
     n = mu.shape[-1]
@@ -412,6 +411,11 @@ def sample_action(mu: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[ja
         - jnp.sum(jnp.log(1.0 - a**2 + 1e-6), axis=-1)
     )
     return a, log_prob
+
+
+def sample_action(mu: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Reparametrised tanh-Gaussian sample (spec 3.3): a = tanh(mu + sigma*eps), eps ~ N(0, I), and its log-density."""
+    return tanh_gaussian(mu, log_std, jax.random.normal(key, mu.shape, mu.dtype))
 
 
 def deterministic_action(mu: jax.Array) -> jax.Array:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -154,13 +154,7 @@ class XSRLState:
     counters: ResetCounters
 
 
-class Nets(NamedTuple):
-    alpha: Any
-    beta: Any
-    gamma: Any
-    omega: Any
-    inverse: Any
-    policy: Any
+Nets = nw.Networks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -254,13 +248,7 @@ def next_frame_loss(nets: Nets, phi: Params, omega: Params, o: jax.Array, s: jax
     return jnp.mean(err) / n_stack, s_next
 
 
-def tanh_gaussian(mu: jax.Array, log_std: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """spec 3.3: a = tanh(mu + sigma eps) and its log-density with the tanh correction (eps 1e-6)."""
-    x = mu + jnp.exp(log_std) * eps
-    a = jnp.tanh(x)
-    logp = (jnp.sum(-0.5 * eps**2 - log_std, -1) - 0.5 * mu.shape[-1] * math.log(2 * math.pi)
-            - jnp.sum(jnp.log(1 - a**2 + 1e-6), -1))
-    return a, logp
+tanh_gaussian = nw.tanh_gaussian  # spec 3.3
 
 
 def _per_policy(x: jax.Array, n_policies: int) -> jax.Array:
