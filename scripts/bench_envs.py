@@ -16,24 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import statistics
-import time
 
 import jax
 
 import envs_mjx
+from benchutil import timed
 from envs_mjx import render as rnd
-
-
-def timed(fn, *args, repeats: int) -> float:
-    """Median seconds of ``fn(*args)`` after one warm-up (compile) call."""
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def bench_env(name: str, batch: int, steps: int, repeats: int, parts=("env", "physics", "render"),

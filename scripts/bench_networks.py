@@ -23,16 +23,11 @@ import optax
 
 from xsrl_jax import networks as N
 
+from benchutil import timed
+
 
 def min_time(fn, *args, repeats: int) -> float:
-    """Min seconds of ``fn(*args)`` over ``repeats`` calls, after one warm-up (compile) call."""
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t)
-    return min(times)
+    return timed(fn, *args, repeats=repeats, reduce=min)
 
 
 def make_step(nets: N.Networks, n_stack: int, opt: optax.GradientTransformation):

@@ -16,24 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import statistics
-import time
 
 import jax
-import jax.numpy as jnp
 
 import envs_mjx
+from benchutil import timed
 from xsrl_jax import networks, xsrl
-
-
-def timed(fn, *args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[str, float]:
