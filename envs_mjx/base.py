@@ -223,11 +223,23 @@ class PixelEnv(Env):
         }
         return State(pipeline_state=data, obs=obs, reward=zero, done=zero, metrics={}, info=info)
 
-    def _reset_done(self, state: State) -> State:
-        """The state after ``step`` replaced a finished episode by a fresh one (``last_obs`` keeps the old obs)."""
+    @property
+    def fixed_start(self) -> bool:
+        """Whether every episode starts from the same state (srl mode): then the reset needs no new render."""
+        return self.config.mode == "srl"
+
+    def _reset_done(self, state: State, template: State | None = None) -> State:
+        """The state after ``step`` replaced a finished episode by a fresh one (``last_obs`` keeps the old obs).
+
+        ``template``: a fresh state computed once (when ``fixed_start``), reused instead of a new init and render.
+        """
         key, init_key = jax.random.split(state.info["rng"])
-        new = self._fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"])
+        if template is None:
+            new = self._fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"])
+        else:
+            new = template
         info = dict(new.info)
+        info.update(rng=key, horizon=state.info["horizon"], nan_resets=state.info["nan_resets"])
         for k in ("last_obs", "last", "truncation", "nan"):  # what the finished episode ended with
             info[k] = state.info[k]
         return new.replace(info=info, reward=state.reward, done=state.done)

@@ -28,7 +28,8 @@ class VecEnv:
     """``num_envs`` agents of one env stepped together (the first axis of every leaf of the state).
 
     ``step`` runs the agents' decisions vmapped, then resets the finished ones; the reset work (initial state and
-    its render) is skipped entirely on the steps where no agent is done. In srl mode agent i gets the horizon
+    its render) is skipped entirely on the steps where no agent is done, and with a fixed start (srl mode) it is
+    one init and one render for the whole batch. In srl mode agent i gets the horizon
     ``staggered_horizons(...)[i]`` for all its episodes.
     """
 
@@ -67,6 +68,12 @@ class VecEnv:
         done = state.done > 0
 
         def reset_some(s: State) -> State:
-            return _tree_where(done, jax.vmap(self.env._reset_done)(s), s)
+            if self.env.fixed_start:  # one init and one render for the whole batch, not one per agent
+                k = jax.random.PRNGKey(0)
+                template = self.env._fresh_state(k, k, jnp.int32(0), jnp.int32(0))
+                fresh = jax.vmap(self.env._reset_done, in_axes=(0, None))(s, template)
+            else:
+                fresh = jax.vmap(self.env._reset_done)(s)
+            return _tree_where(done, fresh, s)
 
         return jax.lax.cond(jnp.any(done), reset_some, lambda s: s, state)

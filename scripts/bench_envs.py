@@ -6,7 +6,8 @@
 Rates (all after compilation, median of ``--repeats`` timed calls, each a jitted ``lax.scan`` of ``--steps``
 decisions so that Python dispatch is not measured):
 - ``env``: agent-steps/s of ``VecEnv.step`` (4 physics steps + 3 rendered 96x96 frames + cubic resize to 64x64 +
-  observations and auto-reset), actions checking off as in training;
+  observations and auto-reset), actions checking off as in training, in ``--mode`` (default srl, the pretraining
+  setting; run 1 and 2 of BENCHMARKS.md's H100 rows used task mode);
 - ``physics``: agent-steps/s of the same 4 physics steps alone (what an env without pixels costs);
 - ``render64`` / ``render96``: images/s of the renderer alone at 64x64 and 96x96 on B states of a rollout.
 """
@@ -25,8 +26,8 @@ from envs_mjx import render as rnd
 
 
 def bench_env(name: str, batch: int, steps: int, repeats: int, parts=("env", "physics", "render"),
-              winners=("auto",)) -> dict[str, float]:
-    venv = envs_mjx.make(name, mode="task", num_envs=batch, check_actions=False)
+              winners=("auto",), mode: str = "srl") -> dict[str, float]:
+    venv = envs_mjx.make(name, mode=mode, num_envs=batch, check_actions=False)
     env = venv.env
     state = jax.jit(venv.reset)(jax.random.PRNGKey(0))
     actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, env.action_size), minval=-1, maxval=1)
@@ -78,17 +79,20 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--parts", nargs="*", default=["env", "physics", "render"], choices=["env", "physics", "render"])
     p.add_argument("--winners", nargs="*", default=["auto"], choices=list(rnd.WINNER_METHODS))
+    p.add_argument("--mode", default="srl", choices=["srl", "task"],
+                   help="srl: XSRL pretraining (fixed start, long episodes); task: random starts, the cheetah's "
+                        "fall ends episodes (a reset on most steps once agents fall)")
     p.add_argument("--json", default=None)
     args = p.parse_args()
     dev = jax.devices()[0]
-    meta = {"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
+    meta = {"mode": args.mode, "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
             "mujoco": __import__("mujoco").__version__, "python": platform.python_version(),
             "machine": platform.machine(), "cpus": __import__("os").cpu_count()}
     print(json.dumps(meta))
     rows = []
     for name in args.envs:
         for batch in args.batch:
-            r = bench_env(name, batch, args.steps, args.repeats, tuple(args.parts), tuple(args.winners))
+            r = bench_env(name, batch, args.steps, args.repeats, tuple(args.parts), tuple(args.winners), args.mode)
             if "env" in r and "physics" in r:
                 r["env_over_physics"] = r["env"] / r["physics"]
             rows.append({"env": name, "batch": batch, **r})
