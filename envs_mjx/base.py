@@ -171,24 +171,26 @@ class PixelEnv(Env):
         shift = (data.xpos[self._track_id] - self._track_xpos0) * jnp.array([1.0, 1.0, 0.0])
         return self._cam_pos0 + shift, jnp.asarray(self._cam_mat0)
 
-    def render_full(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
-        """Full-size frame: uint8[R, R, 3] and the geom-id image int32[R, R]."""
+    def render_full(self, data: mjx.Data, channels_first: bool = False) -> tuple[jax.Array, jax.Array]:
+        """Full-size frame: uint8[R, R, 3] (or [3, R, R]) and the geom-id image int32[R, R]."""
         pos, mat = self.camera(data)
-        return rnd.render(self.scene, self._rays, data.geom_xpos, data.geom_xmat, pos, mat)
+        return rnd.render(self.scene, self._rays, data.geom_xpos, data.geom_xmat, pos, mat,
+                          channels_first=channels_first)
 
     def render(self, data: mjx.Data) -> jax.Array:
-        """Observation frame uint8[64, 64, 3]: rendered at 96x96, resized as cv2.INTER_CUBIC (spec 1.3, 13)."""
-        rgb, _ = self.render_full(data)
+        """Observation frame uint8[3, 64, 64] (channel planes): rendered at 96x96 and resized as cv2.INTER_CUBIC
+        does (spec 1.3, 13), each plane on its own (bit-identical to resizing the interleaved image)."""
+        rgb, _ = self.render_full(data, channels_first=True)
         size = self.config.image_size
         if size == self.config.render_size:
             return rgb
-        return resize_cubic_uint8(rgb, (size, size))
+        return resize_cubic_uint8(rgb[..., None], (size, size))[..., 0]
 
     @staticmethod
     def _stack(frames: jax.Array) -> jax.Array:
-        """uint8[n, H, W, 3] -> uint8[3n, H, W], oldest first."""
-        n, h, w, _ = frames.shape
-        return frames.transpose(0, 3, 1, 2).reshape(3 * n, h, w)
+        """uint8[n, 3, H, W] -> uint8[3n, H, W], oldest first."""
+        n, c, h, w = frames.shape
+        return frames.reshape(n * c, h, w)
 
     # ------------------------------------------------------------------------------------------------ observations
     def _obs(self, data: mjx.Data, pixels: jax.Array, steps: jax.Array) -> dict[str, jax.Array]:

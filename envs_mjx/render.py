@@ -246,7 +246,7 @@ WINNER_METHODS = ("auto", "matmul", "gather")
 
 
 def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.Array, cam_pos: jax.Array,
-           cam_mat: jax.Array, winner: str = "auto") -> tuple[jax.Array, jax.Array]:
+           cam_mat: jax.Array, winner: str = "auto", channels_first: bool = False) -> tuple[jax.Array, jax.Array]:
     """Renders one image (``vmap`` it for a batch).
 
     Every geom is unrolled at trace time with its type and size as constants, and the nearest hit is kept in
@@ -264,9 +264,12 @@ def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.
         fastest on XLA:CPU, where per-pixel gathers are slow), 'gather' (an indexed read that fuses into the
         shading kernel: fastest on GPUs, where the matmul's [F, P] buffer costs memory traffic), or 'auto' (by
         backend). Both give the same image.
+      channels_first: return rgb as uint8[3, H, W] (the planes as computed, no interleaving pass; what the envs
+        use: on XLA:CPU an interleaved [H, W, 3] output feeding further ops in the same program makes the whole
+        shading run in a strided layout, several times slower).
 
     Returns:
-      rgb uint8[H, W, 3] and seg int32[H, W] (MuJoCo geom id of the visible geom, -1 for the sky).
+      rgb uint8[H, W, 3] (or [3, H, W]) and seg int32[H, W] (MuJoCo geom id of the visible geom, -1 for the sky).
     """
     height, width = rays.shape[:2]
     r = rays.reshape(-1, 3)
@@ -327,6 +330,8 @@ def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.
     shade = scene.lighting.ambient + scene.lighting.diffuse * lambert
     color = jnp.where(hit[None], albedo * shade[None], np.asarray(scene.lighting.sky, np.float32)[:, None])
     rgb = jnp.clip(jnp.round(color * 255.0), 0, 255).astype(jnp.uint8)  # [3, P]
-    rgb = rgb.reshape(3, height, width).transpose(1, 2, 0)
+    rgb = rgb.reshape(3, height, width)
+    if not channels_first:
+        rgb = rgb.transpose(1, 2, 0)
     seg = jnp.where(hit, jnp.asarray(scene.geom_ids)[kk], -1).astype(jnp.int32)
     return rgb, seg.reshape(height, width)

@@ -127,7 +127,7 @@ def test_frames_change_when_the_body_moves_and_not_otherwise(c):
     assert changed_moved > 0.02, changed_moved
     # pixels are a function of the state alone
     frame_a = np.asarray(jax.jit(c.env.render)(still.pipeline_state))
-    assert np.array_equal(frame_a, np.asarray(still.obs["pixels"][6:9]).transpose(1, 2, 0))
+    assert np.array_equal(frame_a, np.asarray(still.obs["pixels"][6:9]))
 
 
 def test_vecenv_auto_reset_with_staggered_horizons(c):
