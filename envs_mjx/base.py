@@ -178,13 +178,15 @@ class PixelEnv(Env):
                           channels_first=channels_first)
 
     def render(self, data: mjx.Data) -> jax.Array:
-        """Observation frame uint8[3, 64, 64] (channel planes): rendered at 96x96 and resized as cv2.INTER_CUBIC
-        does (spec 1.3, 13), each plane on its own (bit-identical to resizing the interleaved image)."""
-        rgb, _ = self.render_full(data, channels_first=True)
+        """Observation frame uint8[3, 64, 64] (channels first): rendered at 96x96 and resized as cv2.INTER_CUBIC
+        does (spec 1.3, 13)."""
+        rgb, _ = self.render_full(data)
         size = self.config.image_size
-        if size == self.config.render_size:
-            return rgb
-        return resize_cubic_uint8(rgb[..., None], (size, size))[..., 0]
+        if size != self.config.render_size:
+            # interleaved [H, W, 3] into the resize: 14 ms per cheetah decision at B=1 on CPU, against 21 ms for
+            # resizing the channel planes (equal at B=32)
+            rgb = resize_cubic_uint8(rgb, (size, size))
+        return rgb.transpose(2, 0, 1)
 
     @staticmethod
     def _stack(frames: jax.Array) -> jax.Array:

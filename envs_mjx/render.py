@@ -55,8 +55,8 @@ class Checker:
     """Checker pattern of planes, in the plane's local x/y (1 m cells, light blue / white as the original floor)."""
 
     cell: float = 1.0
-    rgb1: tuple[float, float, float] = (173 / 255, 199 / 255, 239 / 255)
-    rgb2: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    rgb1: tuple[float, float, float] = (1.0, 1.0, 1.0)  # cells with floor(x) + floor(y) even (the origin's cell)
+    rgb2: tuple[float, float, float] = (173 / 255, 199 / 255, 239 / 255)  # phase checked against PyBullet's frames
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -222,3 +223,16 @@ def test_cheetah_lands_on_its_feet(c):
     lowest = {n: float(data.geom_xpos[g, 2]) for n, g in gid.items() if n != "floor"}
     assert min(lowest["bfoot"], lowest["ffoot"]) < min(lowest["torso"], lowest["head"]) - 0.15
     assert float(s.reward) > 0  # alive
+
+
+REFERENCE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "spec", "reference")
+
+
+def test_initial_frame_is_close_to_the_original(c):
+    """Our first observation against the original PyBullet frame (shared/spec/reference, 64x64 upscaled 4x)."""
+    import imageio.v2 as imageio
+
+    ref = imageio.imread(os.path.join(REFERENCE, f"{c.name}_init.png"))[::4, ::4, :3].astype(np.float64)
+    ours = np.asarray(c.reset(jax.random.PRNGKey(0)).obs["pixels"][6:9]).transpose(1, 2, 0).astype(np.float64)
+    psnr = 10 * np.log10(255.0**2 / np.mean((ours - ref) ** 2))
+    assert psnr > 25.0, psnr  # 27-28 dB: same silhouettes and floor, flat-plus-Lambert shading
