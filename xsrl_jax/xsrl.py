@@ -477,11 +477,11 @@ def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry
             logs.update({f"pi/{k}": v for k, v in ulogs.items()})
             logs["pi/updated"] = st.step % cfg.pi_update == 0
         done = env_state.done > 0
-        o_new = pixels_to_input(env_state.obs["pixels"])
-        s_new = jax.lax.cond(jnp.any(done),
-                             lambda: jnp.where(done[:, None], reset_state(nets, cfg, st.phi, o_new, k_reset, A),
-                                               s_next),
-                             lambda: s_next)
+        def reset_done():  # only on steps where some agent finished: s <- phi(o_0, eps, 0) for those agents
+            o_new = pixels_to_input(env_state.obs["pixels"])
+            return jnp.where(done[:, None], reset_state(nets, cfg, st.phi, o_new, k_reset, A), s_next)
+
+        s_new = jax.lax.cond(jnp.any(done), reset_done, lambda: s_next)
         logs["done"] = done.sum()
         return Carry(st, env_state, s_new, key), logs
 
