@@ -6,10 +6,11 @@ import dataclasses
 
 from envs_mjx.base import MODES, EnvConfig, PixelEnv
 from envs_mjx.cheetah import Cheetah
+from envs_mjx.maze import Maze
 from envs_mjx.pendulum import Pendulum
 from envs_mjx.wrappers import VecEnv
 
-_REGISTRY: dict[str, type[PixelEnv]] = {"pendulum": Pendulum, "cheetah": Cheetah}
+_REGISTRY: dict[str, type[PixelEnv]] = {"pendulum": Pendulum, "cheetah": Cheetah, "maze": Maze}
 
 
 def names() -> list[str]:

@@ -227,6 +227,12 @@ class PixelEnv(Env):
         }
         return State(pipeline_state=data, obs=obs, reward=zero, done=zero, metrics={}, info=info)
 
+    episode_end_keys: ClassVar[tuple[str, ...]] = ("last_obs", "last", "truncation", "nan")
+
+    def _fresh_after(self, state: State, key: jax.Array, init_key: jax.Array) -> State:
+        """The fresh episode that replaces the finished ``state`` (a hook: the maze keeps its wall colour)."""
+        return self._fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"])
+
     @property
     def fixed_start(self) -> bool:
         """Whether every episode starts from the same state (srl mode): then the reset needs no new render."""
@@ -239,12 +245,12 @@ class PixelEnv(Env):
         """
         key, init_key = jax.random.split(state.info["rng"])
         if template is None:
-            new = self._fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"])
+            new = self._fresh_after(state, key, init_key)
         else:
             new = template
         info = dict(new.info)
         info.update(rng=key, horizon=state.info["horizon"], nan_resets=state.info["nan_resets"])
-        for k in ("last_obs", "last", "truncation", "nan"):  # what the finished episode ended with
+        for k in self.episode_end_keys:  # what the finished episode ended with
             info[k] = state.info[k]
         return new.replace(info=info, reward=state.reward, done=state.done)
 

@@ -246,7 +246,8 @@ WINNER_METHODS = ("auto", "matmul", "gather")
 
 
 def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.Array, cam_pos: jax.Array,
-           cam_mat: jax.Array, winner: str = "auto", channels_first: bool = False) -> tuple[jax.Array, jax.Array]:
+           cam_mat: jax.Array, winner: str = "auto", channels_first: bool = False,
+           rgb: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Renders one image (``vmap`` it for a batch).
 
     Every geom is unrolled at trace time with its type and size as constants, and the nearest hit is kept in
@@ -267,6 +268,8 @@ def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.
       channels_first: return rgb as uint8[3, H, W] (the planes as computed, no interleaving pass; what the envs
         use: on XLA:CPU an interleaved [H, W, 3] output feeding further ops in the same program makes the whole
         shading run in a strided layout, several times slower).
+      rgb: optional float32[G, 3] geom colours in the scene's order, replacing ``scene.rgb`` (colours that change
+        at run time, such as the maze's distractor wall).
 
     Returns:
       rgb uint8[H, W, 3] (or [3, H, W]) and seg int32[H, W] (MuJoCo geom id of the visible geom, -1 for the sky).
@@ -294,7 +297,7 @@ def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.
     t_hit = jnp.where(hit, best_t, 0.0)
     n_geom = scene.num_geoms
     table = jnp.concatenate([geom_xpos[scene.geom_ids].T, geom_xmat[scene.geom_ids].reshape(n_geom, 9).T,
-                             jnp.asarray(scene.size.T), jnp.asarray(scene.rgb.T),
+                             jnp.asarray(scene.size.T), jnp.asarray(scene.rgb if rgb is None else rgb).T,
                              jnp.asarray(np.eye(len(_HIT), dtype=np.float32)[scene.type_slot].T)], 0)
     if winner not in WINNER_METHODS:
         raise ValueError(f"unknown winner method {winner!r}; valid: {list(WINNER_METHODS)}")
@@ -329,9 +332,9 @@ def render(scene: Scene, rays: np.ndarray, geom_xpos: jax.Array, geom_xmat: jax.
     lambert = jnp.maximum((n[0] * light[0] + n[1] * light[1] + n[2] * light[2]) / norm, 0.0)
     shade = scene.lighting.ambient + scene.lighting.diffuse * lambert
     color = jnp.where(hit[None], albedo * shade[None], np.asarray(scene.lighting.sky, np.float32)[:, None])
-    rgb = jnp.clip(jnp.round(color * 255.0), 0, 255).astype(jnp.uint8)  # [3, P]
-    rgb = rgb.reshape(3, height, width)
+    out = jnp.clip(jnp.round(color * 255.0), 0, 255).astype(jnp.uint8)  # [3, P]
+    out = out.reshape(3, height, width)
     if not channels_first:
-        rgb = rgb.transpose(1, 2, 0)
+        out = out.transpose(1, 2, 0)
     seg = jnp.where(hit, jnp.asarray(scene.geom_ids)[kk], -1).astype(jnp.int32)
-    return rgb, seg.reshape(height, width)
+    return out, seg.reshape(height, width)

@@ -61,6 +61,20 @@ class VecEnv:
         info["horizon"] = jnp.asarray(self.horizons)
         return state.replace(info=info)
 
+    @property
+    def rejects_bumps(self) -> bool:
+        """Whether the env has a bump test (the maze): learners then re-sample colliding actions (spec 3.1)."""
+        return hasattr(self.env, "bump")
+
+    def bumps(self, state: State, action: jax.Array) -> jax.Array:
+        """bool[num_envs]: which actions the env would revert (``env.bump``), without stepping."""
+        return jax.vmap(self.env.bump)(state, action)
+
+    def explore_stats(self, state: State) -> dict[str, jax.Array] | None:
+        """Per-agent exploration quantities after a step (``env.explore_stats``), or None for envs without."""
+        fn = getattr(self.env, "explore_stats", None)
+        return None if fn is None else jax.vmap(fn)(state)
+
     def step(self, state: State, action: jax.Array) -> State:
         """action: float32[num_envs, action_size] in [-1, 1]."""
         action = self.env.check_action(action, (self.num_envs,))

@@ -45,17 +45,37 @@ def cheetah_gait(gt: np.ndarray, t: int) -> np.ndarray:
     return (0.8 * np.sin(phase + offsets)).astype(np.float32)
 
 
+MAZE_SPEED = 0.1  # |a| per axis of the expert path: 0.025 m per step, ~480 transitions through the U
+
+
+def maze_expert(gt: np.ndarray, t: int) -> np.ndarray:
+    """spec 8: the expert trajectory through the U from the fixed start, along the corridors' centre lines:
+    west along the top corridor, south through the connector, east along the bottom corridor past the end line
+    (spec 1.8); one axis at a time, |a| = 0.1, never near a wall."""
+    x, y = gt[0], gt[1]
+    if y > 3.7 and x > 0.76:
+        return np.array([-MAZE_SPEED, 0.0], np.float32)
+    if x < 0.8 and y > 0.76:
+        return np.array([0.0, -MAZE_SPEED], np.float32)
+    if x < 5.4:
+        return np.array([MAZE_SPEED, 0.0], np.float32)
+    return np.zeros(2, np.float32)
+
+
 SCRIPTS: dict[str, tuple[str, Callable[[np.ndarray, int], np.ndarray]]] = {
     "pendulum": ("task", pendulum_swingup),
     "cheetah": ("srl", cheetah_gait),
+    "maze": ("srl", maze_expert),
 }
+DECISIONS = {"maze": 480}  # spec 8: the original's maze test set has >= 441 transitions
 
 
-def make_testset(name: str, options: dict | None = None, decisions: int = TESTSET_DECISIONS,
+def make_testset(name: str, options: dict | None = None, decisions: int | None = None,
                  seed: int = TESTSET_SEED) -> dict[str, np.ndarray]:
     if name not in SCRIPTS:
         raise ValueError(f"no test-set script for env {name!r}; envs with one: {sorted(SCRIPTS)}")
     mode, policy = SCRIPTS[name]
+    decisions = decisions or DECISIONS.get(name, TESTSET_DECISIONS)
     env = envs_mjx.make(name, mode=mode, **(options or {}))
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(jax.random.PRNGKey(seed))
@@ -65,6 +85,8 @@ def make_testset(name: str, options: dict | None = None, decisions: int = TESTSE
         state = step(state, jnp.asarray(a))
         if bool(state.done):
             raise RuntimeError(f"test-set trajectory of {name} ended early at decision {t + 1}")
+        if float(state.info.get("bumped", 0.0)):
+            raise RuntimeError(f"test-set trajectory of {name} bumped into a wall at decision {t + 1}")
         obs.append(np.asarray(state.obs["pixels"]))
         acts.append(a)
         meas.append(np.asarray(state.obs["ground_truth"]))

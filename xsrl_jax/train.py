@@ -101,6 +101,7 @@ def run(cfg: dict) -> dict:
                             rel_tol=es_cfg["rel_tol"])
     fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": num_envs, "seed": int(cfg["seed"])}
     epoch = 0
+    end_detection = None  # maze: when an agent first crossed the end-of-maze line (Figure 6)
     if ckpt.latest_step() is not None:
         if not cfg.get("resume", False):
             raise TrainingError(f"{run_dir} already holds checkpoints (last epoch {ckpt.latest_step()}); pass "
@@ -111,6 +112,7 @@ def run(cfg: dict) -> dict:
                                   f"not with this config {fingerprint}: refusing to resume it")
         epoch = int(meta["epoch"])
         stopper = EarlyStopping(**meta["early_stopping"])
+        end_detection = meta.get("end_detection")
     elif cfg.get("resume", False):
         print(f"resume=true but {run_dir} has no checkpoint yet: starting from scratch")
 
@@ -151,13 +153,20 @@ def run(cfg: dict) -> dict:
                 stopper.history.append(scalars["train/loss_next_obs"])
             step = epoch * steps_per_epoch
             logger.scalars(step, scalars)
+            if "explore/end_reached" in logs["steps"]:
+                end_detection = _explore(logger, run_dir, logs, epoch, step, steps_per_epoch, xcfg, end_detection,
+                                         int(cfg.get("visit_every", 1)), venv.env.visit_extent)
+                scalars_end = {"explore/end_reached": float(end_detection is not None)}
+                if end_detection is not None:
+                    scalars_end["explore/end_steps"] = float(end_detection["gradients"])
+                logger.scalars(step, scalars_end)
             if cfg.get("recon_every", 1) and epoch % int(cfg["recon_every"]) == 0:
                 logger.image(step, "reconstruction", _reconstruction(carry, xcfg, spec))
             if cfg.get("video_every", 0) and epoch % int(cfg["video_every"]) == 0 and xcfg.uses_policy:
                 logger.video(step, "discovery_policy", _policy_video(venv, carry, xcfg, spec,
                                                                      int(cfg.get("video_steps", 100))))
             ckpt.save(epoch, carry, {"epoch": epoch, "fingerprint": fingerprint,
-                                     "early_stopping": stopper.to_json()})
+                                     "early_stopping": stopper.to_json(), "end_detection": end_detection})
             progress.update(steps_per_epoch, loss=f"{scalars['train/loss_next_obs']:.2f}")
             if stop:
                 summary["stopped"] = "early_stopping"
@@ -165,12 +174,17 @@ def run(cfg: dict) -> dict:
             if max_steps and step >= max_steps:
                 summary["stopped"] = "max_steps"
                 break
+            if end_detection is not None and cfg.get("stop_at_end", False):
+                summary["stopped"] = "end_reached"  # the original's --evalExplor: stop once an agent got there
+                break
     finally:
         progress.close()
         logger.close()
         ckpt.close()
     summary.update(epochs=epoch, steps=epoch * steps_per_epoch, final_loss=stopper.history[-1] if stopper.history
                    else None, loss_history=stopper.history)
+    if hasattr(venv.env, "explore_stats"):
+        summary["end_detection"] = end_detection
     if epoch:
         summary["test_next_frame_error"] = float(eval_fn(carry.xsrl.phi, carry.xsrl.omega))
     with open(os.path.join(run_dir, "summary.json"), "w") as f:
@@ -178,10 +192,55 @@ def run(cfg: dict) -> dict:
     return summary
 
 
+def _explore(logger: RunLogger, run_dir: str, logs: dict, epoch: int, step: int, steps_per_epoch: int,
+             xcfg: xsrl.XSRLConfig, end_detection: dict | None, visit_every: int, extent) -> dict | None:
+    """The maze's exploration record: the first training step at which any agent crossed the end-of-maze line
+    (spec 1.8, ``end_detection.json`` as the original's endDetection.json) and the map of visited positions."""
+    reached = np.asarray(logs["steps"]["explore/end_reached"])
+    if end_detection is None and reached.any():
+        first = (epoch - 1) * steps_per_epoch + int(np.argmax(reached)) + 1
+        end_detection = {"gradients": first, "epochs": epoch, "steps": first * xcfg.num_envs,
+                         "pi_gradients": first // xcfg.pi_update}
+        with open(os.path.join(run_dir, "end_detection.json"), "w") as f:
+            json.dump(end_detection, f, indent=1)
+    if visit_every and epoch % visit_every == 0:
+        visits = np.asarray(logs["epoch"]["visits"])
+        os.makedirs(os.path.join(run_dir, "visits"), exist_ok=True)
+        np.save(os.path.join(run_dir, "visits", f"visits_E{epoch:06d}.npy"), visits)
+        logger.image(step, "explore/visits", visit_image(visits, extent))
+    return end_detection
+
+
+def visit_image(visits: np.ndarray, extent, scale: int = 4) -> np.ndarray:
+    """A visit-count map (row = y) as an RGB image with y up, log colour scale, maze walls drawn in black."""
+    from matplotlib import colormaps
+
+    v = np.log1p(visits.astype(np.float64))
+    v = v / max(v.max(), 1e-9)
+    img = (colormaps["viridis"](v)[..., :3] * 255).astype(np.uint8)
+    img[visits == 0] = 255
+    img = img[::-1].repeat(scale, 0).repeat(scale, 1)  # y up
+    (x0, x1), (y0, y1) = extent
+    h, w = img.shape[:2]
+    from envs_mjx.maze import UNIT
+
+    def px(x, y):
+        return int(round((x - x0) / (x1 - x0) * (w - 1))), int(round((y1 - y) / (y1 - y0) * (h - 1)))
+    for (xa, ya), (xb, yb) in [((0, 0), (6, 0)), ((0, 4.5), (6, 4.5)), ((0, 0), (0, 4.5)), ((UNIT, UNIT), (6, UNIT)),
+                               ((UNIT, 2 * UNIT), (6, 2 * UNIT)), ((UNIT, UNIT), (UNIT, 2 * UNIT)), ((6, 0), (6, UNIT)),
+                               ((6, 2 * UNIT), (6, 4.5))]:
+        (ca, ra), (cb, rb) = px(xa, ya), px(xb, yb)
+        img[min(ra, rb):max(ra, rb) + 1, min(ca, cb):max(ca, cb) + 1] = 0
+    return img
+
+
 def _epoch_scalars(logs: dict, xcfg: xsrl.XSRLConfig) -> dict[str, float]:
     steps, ep = logs["steps"], logs["epoch"]
     out = {"train/loss_next_obs": float(np.mean(np.asarray(steps["loss_next_obs"]))),
            "train/episodes_done": float(np.sum(np.asarray(steps["done"])))}
+    if "bump/resample_rounds" in steps:
+        out["bump/resample_rounds"] = float(np.mean(np.asarray(steps["bump/resample_rounds"])))
+        out["bump/unresolved"] = float(np.sum(np.asarray(steps["bump/unresolved"])))
     if xcfg.uses_policy:
         mask = np.asarray(steps["pi/updated"])
         for k, v in steps.items():

@@ -53,6 +53,8 @@ class XSRLConfig:
     reset_margin: float = 0.05
     reset_patience: int = 2
     keep_first_after: int = 5
+    max_resample: int = 500  # maze: colliding actions are re-drawn up to this many times (spec 3.1)
+    visit_cell: float = 0.1  # maze: cell size (m) of the per-epoch map of visited positions
     init: str = "torch"
     impl: str = "auto"
 
@@ -454,15 +456,26 @@ def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry
     n_stack = spec.n_stack
 
     def step(carry: Carry) -> tuple[Carry, dict]:
-        key, k_act, k_reset = jax.random.split(carry.key, 3)
+        key, k_act, k_reset, k_res = jax.random.split(carry.key, 4)
         st = carry.xsrl
         o_t = pixels_to_input(carry.env_state.obs["pixels"])
         a, eps = act(nets, cfg, st, carry.s, k_act, A)
+        logs = {}
+        if getattr(env, "rejects_bumps", False):  # spec 3.1: agents never bump during XSRL training
+            a, eps, tries, left = resample_bumps(lambda aa: env.bumps(carry.env_state, aa),
+                                                 lambda k: act(nets, cfg, st, carry.s, k, A), a, eps, k_res,
+                                                 cfg.max_resample)
+            logs.update({"bump/resample_rounds": tries, "bump/unresolved": left})
         env_state = env.step(carry.env_state, a)
         o_next = pixels_to_input(env_state.info["last_obs"]["pixels"])  # o_{t+1}, before any auto-reset
         st, loss, s_next = srl_update(nets, cfg, n_stack, st, o_t, carry.s, a, o_next)
         st = st.replace(step=st.step + 1)
-        logs = {"loss_next_obs": loss}
+        logs["loss_next_obs"] = loss
+        stats_fn = getattr(env, "explore_stats", None)
+        stats = None if stats_fn is None else stats_fn(env_state)
+        if stats is not None:  # the maze: where the agents are, and whether one reached the far end (Figure 6)
+            logs["explore/xy"] = stats["xy"]
+            logs["explore/end_reached"] = jnp.any(stats["end_reached"])
         if cfg.uses_policy:
             st = jax.lax.cond(st.step % cfg.pi_sampling == 0,
                               lambda x: sample_intrinsic(nets, cfg, x, o_t, carry.s, s_next, a, eps),
@@ -488,6 +501,37 @@ def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry
     return step
 
 
+def resample_bumps(bumps: Callable, draw: Callable, a: jax.Array, eps: jax.Array, key: jax.Array, max_tries: int):
+    """Re-draws the actions of the agents whose move would collide until none does (the original's rejection loop,
+    spec 3.1, up to ``max_tries`` rounds). ``bumps(a) -> bool[B]``; ``draw(key) -> (a, eps)`` for all agents.
+
+    Returns (a, eps, rounds, agents still colliding)."""
+    def cond(c):
+        return jnp.any(c[2]) & (c[4] < max_tries)
+
+    def body(c):
+        a, eps, bad, key, i = c
+        key, k = jax.random.split(key)
+        a2, e2 = draw(k)
+        a = jnp.where(bad[:, None], a2, a)
+        eps = jnp.where(bad[:, None], e2, eps)
+        return a, eps, bad & bumps(a), key, i + 1
+
+    a, eps, bad, _, rounds = jax.lax.while_loop(cond, body, (a, eps, bumps(a), key, jnp.int32(0)))
+    return a, eps, rounds, bad.sum()
+
+
+def visit_map(xy: jax.Array, extent, cell: float) -> jax.Array:
+    """Counts of positions ``xy: [..., 2]`` in cells of ``cell`` metres over ``extent = ((x0, x1), (y0, y1))``.
+    Returns int32[ny, nx] (row = y)."""
+    (x0, x1), (y0, y1) = extent
+    nx, ny = int(round((x1 - x0) / cell)), int(round((y1 - y0) / cell))
+    p = xy.reshape(-1, 2)
+    ix = jnp.clip(jnp.floor((p[:, 0] - x0) / cell).astype(jnp.int32), 0, nx - 1)
+    iy = jnp.clip(jnp.floor((p[:, 1] - y0) / cell).astype(jnp.int32), 0, ny - 1)
+    return jnp.zeros(ny * nx, jnp.int32).at[iy * nx + ix].add(1).reshape(ny, nx)
+
+
 def make_epoch(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry, dict]]:
     """A whole epoch (``epoch_steps`` training steps, then the reset rule) as one jittable function."""
     step = make_step(env, cfg, spec)
@@ -497,6 +541,8 @@ def make_epoch(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carr
         carry, logs = jax.lax.scan(lambda c, _: step(c), carry, None, length=cfg.epoch_steps)
         key, k = jax.random.split(carry.key)
         st, elogs = epoch_end(nets, cfg, carry.xsrl, k)
+        if "explore/xy" in logs:  # [steps, B, 2] -> a visit count map, the only thing that leaves the device
+            elogs["visits"] = visit_map(logs.pop("explore/xy"), env.env.visit_extent, cfg.visit_cell)
         return carry.replace(xsrl=st, key=key), {"steps": logs, "epoch": elogs}
 
     return epoch

@@ -21,6 +21,8 @@ eval_every: 1              # test-set next-frame error every N epochs
 recon_every: 1             # reconstruction image every N epochs
 video_every: 10            # video of the discovery policy every N epochs (0: never)
 video_steps: 100
+visit_every: 1             # maze: map of visited positions every N epochs (image + visits/*.npy)
+stop_at_end: false         # maze: stop once an agent crossed the end-of-maze line (the original's --evalExplor)
 tensorboard: true
 progress: true
 checkpoint_keep: 2
