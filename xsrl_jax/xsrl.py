@@ -449,11 +449,42 @@ class Carry:
     key: jax.Array
 
 
+def learn(nets: Nets, cfg: XSRLConfig, spec: Spec, st: XSRLState, s: jax.Array, o_t: jax.Array, a: jax.Array,
+          eps: jax.Array, o_next: jax.Array, o_new: Callable[[], jax.Array], done: jax.Array, key: jax.Array):
+    """Everything of a training step after the env step (the part a host env, such as PyBullet's maze, shares).
+
+    o_t, o_next: float32[B, H, W, C] (o_{t+1} before any reset); ``o_new()`` gives the observations after the
+    resets (only called on steps where some agent is ``done: bool[B]``). Returns (state, s_{t+1}, logs)."""
+    A = spec.action_dim
+    st, loss, s_next = srl_update(nets, cfg, spec.n_stack, st, o_t, s, a, o_next)
+    st = st.replace(step=st.step + 1)
+    logs = {"loss_next_obs": loss}
+    if cfg.uses_policy:
+        st = jax.lax.cond(st.step % cfg.pi_sampling == 0,
+                          lambda x: sample_intrinsic(nets, cfg, x, o_t, s, s_next, a, eps),
+                          lambda x: x, st)
+
+        def upd(x):
+            return policy_update(nets, cfg, x, A)
+
+        dummy = jax.eval_shape(upd, st)[1]
+        st, ulogs = jax.lax.cond(st.step % cfg.pi_update == 0, upd,
+                                 lambda x: (x, jax.tree.map(lambda d: jnp.zeros(d.shape, d.dtype), dummy)), st)
+        logs.update({f"pi/{k}": v for k, v in ulogs.items()})
+        logs["pi/updated"] = st.step % cfg.pi_update == 0
+
+    def reset_done():  # only on steps where some agent finished: s <- phi(o_0, eps, 0) for those agents
+        return jnp.where(done[:, None], reset_state(nets, cfg, st.phi, o_new(), key, A), s_next)
+
+    s_new = jax.lax.cond(jnp.any(done), reset_done, lambda: s_next)
+    logs["done"] = done.sum()
+    return st, s_new, logs
+
+
 def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry, dict]]:
     """One training step: act, env step, phi/omega update, sampling/updates on their schedules, state resets."""
     nets = make_nets(cfg, spec)
     A = spec.action_dim
-    n_stack = spec.n_stack
 
     def step(carry: Carry) -> tuple[Carry, dict]:
         key, k_act, k_reset, k_res = jax.random.split(carry.key, 4)
@@ -468,34 +499,14 @@ def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry
             logs.update({"bump/resample_rounds": tries, "bump/unresolved": left})
         env_state = env.step(carry.env_state, a)
         o_next = pixels_to_input(env_state.info["last_obs"]["pixels"])  # o_{t+1}, before any auto-reset
-        st, loss, s_next = srl_update(nets, cfg, n_stack, st, o_t, carry.s, a, o_next)
-        st = st.replace(step=st.step + 1)
-        logs["loss_next_obs"] = loss
         stats_fn = getattr(env, "explore_stats", None)
         stats = None if stats_fn is None else stats_fn(env_state)
         if stats is not None:  # the maze: where the agents are, and whether one reached the far end (Figure 6)
             logs["explore/xy"] = stats["xy"]
             logs["explore/end_reached"] = jnp.any(stats["end_reached"])
-        if cfg.uses_policy:
-            st = jax.lax.cond(st.step % cfg.pi_sampling == 0,
-                              lambda x: sample_intrinsic(nets, cfg, x, o_t, carry.s, s_next, a, eps),
-                              lambda x: x, st)
-
-            def upd(x):
-                return policy_update(nets, cfg, x, A)
-
-            dummy = jax.eval_shape(upd, st)[1]
-            st, ulogs = jax.lax.cond(st.step % cfg.pi_update == 0, upd,
-                                     lambda x: (x, jax.tree.map(lambda d: jnp.zeros(d.shape, d.dtype), dummy)), st)
-            logs.update({f"pi/{k}": v for k, v in ulogs.items()})
-            logs["pi/updated"] = st.step % cfg.pi_update == 0
-        done = env_state.done > 0
-        def reset_done():  # only on steps where some agent finished: s <- phi(o_0, eps, 0) for those agents
-            o_new = pixels_to_input(env_state.obs["pixels"])
-            return jnp.where(done[:, None], reset_state(nets, cfg, st.phi, o_new, k_reset, A), s_next)
-
-        s_new = jax.lax.cond(jnp.any(done), reset_done, lambda: s_next)
-        logs["done"] = done.sum()
+        st, s_new, llogs = learn(nets, cfg, spec, st, carry.s, o_t, a, eps, o_next,
+                                 lambda: pixels_to_input(env_state.obs["pixels"]), env_state.done > 0, k_reset)
+        logs.update(llogs)
         return Carry(st, env_state, s_new, key), logs
 
     return step
