@@ -1,0 +1,23 @@
+"""A short parity check of the maze's JAX twin against the PyBullet original (scripts/parity_maze.py)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+
+import parity_maze  # noqa: E402
+
+
+@pytest.mark.parametrize("distractor", [False, True])
+def test_maze_twins_agree(distractor):
+    out = parity_maze.run(episodes=1, steps=40, distractor=distractor, seed=3)
+    s = out["summary"]
+    assert s["max_position_error_m"] < 1e-5  # same kinematic rule: float32 against float64 only
+    assert s["max_heading_error_rad"] < 1e-5
+    assert s["bump_agreement"] == 1.0 and s["bumps"] > 0  # random actions do bump, identically
+    assert s["wall_iou_mean"] >= 0.99 and s["wall_iou_min"] >= 0.95
+    assert s["psnr_min_db"] > 35
