@@ -67,6 +67,8 @@ SCRIPTS: dict[str, tuple[str, Callable[[np.ndarray, int], np.ndarray]]] = {
     "cheetah": ("srl", cheetah_gait),
     "maze": ("srl", maze_expert),
 }
+NOT_IN_TESTSET = ("srl_horizon", "srl_stagger", "task_horizon", "check_actions")  # env options that do not change
+# what a test trajectory shows
 DECISIONS = {"maze": 480}  # spec 8: the original's maze test set has >= 441 transitions
 
 
@@ -76,7 +78,9 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
         raise ValueError(f"no test-set script for env {name!r}; envs with one: {sorted(SCRIPTS)}")
     mode, policy = SCRIPTS[name]
     decisions = decisions or DECISIONS.get(name, TESTSET_DECISIONS)
-    env = envs_mjx.make(name, mode=mode, **(options or {}))
+    options = {k: v for k, v in (options or {}).items() if k not in NOT_IN_TESTSET}
+    options.update(srl_horizon=decisions + 1, task_horizon=decisions + 1)  # one episode holds the whole path
+    env = envs_mjx.make(name, mode=mode, **options)
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(jax.random.PRNGKey(seed))
     obs, acts, meas = [np.asarray(state.obs["pixels"])], [], [np.asarray(state.obs["ground_truth"])]
@@ -96,6 +100,7 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
 
 def load_or_make_testset(name: str, directory: str, options: dict | None = None) -> dict[str, np.ndarray]:
     """Loads ``directory/testset_{name}.npz`` (made and saved first if missing)."""
+    options = {k: v for k, v in (options or {}).items() if k not in NOT_IN_TESTSET}
     tag = "" if not options else "_" + "_".join(f"{k}{v}" for k, v in sorted(options.items()))
     path = os.path.join(directory, f"testset_{name}{tag}.npz")
     if not os.path.exists(path):
