@@ -420,6 +420,38 @@ class MazeEnv:
         self._obs = self._make_obs()
         return self._obs
 
+    def get_state(self) -> dict:
+        """Everything that decides the future of this env (pose, counters, goal, both RNGs, the distractor's
+        colour) as plain Python values, for checkpoints: ``set_state`` on a fresh env continues identically."""
+        def rng_state(r):
+            name, keys, pos, has_gauss, gauss = r.get_state()
+            return [name, keys.tolist(), int(pos), int(has_gauss), float(gauss)]
+
+        return {"pos": self._pos.tolist(), "theta": float(self.theta), "steps": int(self._steps),
+                "horizon": int(self.horizon), "goal": None if self.goal is None else np.asarray(self.goal).tolist(),
+                "rng": rng_state(self.rng), "color_rng": rng_state(self.color_rng),
+                "distractor_rgb": None if self.distractor_rgb is None else np.asarray(self.distractor_rgb).tolist()}
+
+    def set_state(self, state: dict) -> dict[str, np.ndarray]:
+        """Restores ``get_state()``'s output; returns the observation at that state."""
+        missing = sorted({"pos", "theta", "steps", "horizon", "goal", "rng", "color_rng", "distractor_rgb"}
+                         - set(state))
+        if missing:
+            raise ValueError(f"maze env state lacks {missing}")
+        self._pos = np.asarray(state["pos"], np.float64)
+        self.theta = float(state["theta"])
+        self._steps = int(state["steps"])
+        self.horizon = int(state["horizon"])
+        self.goal = None if state["goal"] is None else np.asarray(state["goal"], np.float64)
+        for attr in ("rng", "color_rng"):
+            name, keys, pos, has_gauss, gauss = state[attr]
+            getattr(self, attr).set_state((name, np.asarray(keys, np.uint32), pos, has_gauss, gauss))
+        if state["distractor_rgb"] is not None:
+            self.set_distractor_color(state["distractor_rgb"])
+        self._teleport()
+        self._obs = self._make_obs()
+        return self._obs
+
     detect_collision = staticmethod(detect_collision)  # the original's method name (spec 1.2)
 
     def bump(self, action) -> bool:

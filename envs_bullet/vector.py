@@ -75,6 +75,8 @@ def _worker(conn, seeds, horizons_, env_kwargs):
                     out = _reset_envs(envs)
                 elif cmd == "step":
                     out = _step_envs(envs, *arg)
+                elif cmd == "set_state":  # one state per env of this slice
+                    out = [(env.set_state(st), env.position) for env, st in zip(envs, arg)]
                 elif cmd == "call":  # (method name, args): a method of every env, e.g. render_full
                     name, args = arg
                     out = [getattr(env, name)(*args) for env in envs]
@@ -279,6 +281,23 @@ class VecMaze:
     def positions(self) -> np.ndarray:
         """float32[B, 3]: every agent's [x, y, theta mod 2 pi] (the ground-truth state)."""
         return np.concatenate([self._pos, self._theta[:, None]], 1).astype(np.float32)
+
+    def get_state(self) -> list[dict]:
+        """Every env's ``MazeEnv.get_state()`` (plain Python values, JSON-able), in agent order: a checkpoint."""
+        return self.call("get_state")
+
+    def set_state(self, states: list[dict]) -> dict[str, np.ndarray]:
+        """Restores ``get_state()``'s output (same number of envs); returns the batch of current observations."""
+        if len(states) != self.num_envs:
+            raise ValueError(f"{len(states)} env states for {self.num_envs} envs")
+        if self.workers == 0:
+            res = [(env.set_state(st), env.position) for env, st in zip(self._envs, states)]
+        else:
+            res = self._broadcast("set_state", [states[sl] for sl in self._slices])
+        obs = _stack([r[0] for r in res])
+        self._pos = np.stack([r[1] for r in res])
+        self._theta = obs["ground_truth"][:, 2].copy()
+        return obs
 
     def call(self, name: str, *args) -> list:
         """``getattr(env, name)(*args)`` on every env (e.g. ``render_full``), in agent order; for queries (a method

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from xsrl_jax import evaluate, train
+from xsrl_jax import evaluate, host, train
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError
 from xsrl_jax.logging import read_metrics
 
@@ -49,7 +49,11 @@ def _leaves(run_dir, epoch):
     from xsrl_jax import xsrl
 
     spec = xsrl.Spec(venv.config.n_stack, venv.action_size)
-    template = xsrl.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
+    if isinstance(venv, host.HostEnv):
+        template = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
+        venv.close()
+    else:
+        template = xsrl.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
     carry, _ = Checkpointer(os.path.join(run_dir, "checkpoints")).restore(template, step=epoch)
     return [np.asarray(x) for x in jax.tree.leaves(carry)]
 

@@ -152,13 +152,19 @@ def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
     with open(cfg_path) as f:
         cfg = json.load(f)
     xcfg = train.algo_config(cfg["algo"], int(cfg["num_envs"]))
+    from xsrl_jax import host
+
     venv = train.make_env(cfg["env"], int(cfg["num_envs"]))
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
-    template = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(0))
+    if isinstance(venv, host.HostEnv):  # maze_bullet: its test set is the maze's (the twins' frames agree)
+        template = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
+        (ts_name, ts_options), _ = venv.testset, venv.close()
+    else:
+        template = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(0))
+        ts_name, ts_options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
     carry, meta = ckpt.restore(template, step=epoch)
-    testset = load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
-                                   dict(cfg["env"].get("options") or {}))
+    testset = load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
     err = next_frame_error(xsrl.make_nets(xcfg, spec), carry.xsrl.phi, carry.xsrl.omega, testset, spec.n_stack)
     out = {"run_dir": run_dir, "epoch": int(meta["epoch"]), "test_next_frame_error": float(err),
            "transitions": int(testset["actions"].shape[0] - 1)}

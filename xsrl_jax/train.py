@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
-from xsrl_jax import evaluate, xsrl
+from xsrl_jax import evaluate, host, xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError
 from xsrl_jax.logging import Progress, RunLogger
 
@@ -44,11 +44,20 @@ def algo_config(algo: dict, num_envs: int) -> xsrl.XSRLConfig:
     return xsrl.XSRLConfig(algo=name, num_envs=num_envs, **algo)
 
 
-def make_env(env_cfg: dict, num_envs: int):
+def env_names() -> list[str]:
+    """The envs ``env=...`` accepts: the JAX envs and the host (PyBullet) ones."""
+    return envs_mjx.names() + list(host.HOST_ENVS)
+
+
+def make_env(env_cfg: dict, num_envs: int, seed: int = 0):
+    """A ``VecEnv`` of a JAX env, or a :class:`xsrl_jax.host.HostEnv` (``maze_bullet``; agent i seeded
+    ``seed + i + 1`` as the original)."""
     name = env_cfg["name"]
-    if name not in envs_mjx.names():
-        raise ValueError(f"unknown env {name!r}; valid names: {envs_mjx.names()}")
+    if name not in env_names():
+        raise ValueError(f"unknown env {name!r}; valid names: {env_names()}")
     options = dict(env_cfg.get("options") or {})
+    if name in host.HOST_ENVS:
+        return host.HostEnv(num_envs, seed, options)
     return envs_mjx.make(name, mode="srl", num_envs=num_envs, check_actions=False, **options)
 
 
@@ -86,7 +95,17 @@ def run(cfg: dict) -> dict:
         logging.getLogger(noisy).setLevel(logging.WARNING)
     num_envs = int(cfg["num_envs"])
     xcfg = algo_config(cfg["algo"], num_envs)  # before any compile: bad keys fail here
-    venv = make_env(cfg["env"], num_envs)
+    venv = make_env(cfg["env"], num_envs, int(cfg["seed"]))
+    try:
+        return _run(cfg, xcfg, venv)
+    finally:
+        if isinstance(venv, host.HostEnv):
+            venv.close()
+
+
+def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
+    num_envs = int(cfg["num_envs"])
+    on_host = isinstance(venv, host.HostEnv)
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
     run_dir = cfg["run_dir"]
     os.makedirs(run_dir, exist_ok=True)
@@ -94,8 +113,12 @@ def run(cfg: dict) -> dict:
         json.dump(cfg, f, indent=1, default=str)
 
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
-    epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
-    carry = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))
+    if on_host:  # PyBullet steps on the host; the same jitted updates around it
+        epoch_fn = host.make_epoch(venv, xcfg, spec)
+        carry = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(int(cfg["seed"])))
+    else:
+        epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
+        carry = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))
     es_cfg = cfg["early_stopping"]
     stopper = EarlyStopping(window=es_cfg["window"], patience=es_cfg["patience"], min_epochs=es_cfg["min_epochs"],
                             rel_tol=es_cfg["rel_tol"])
@@ -113,12 +136,19 @@ def run(cfg: dict) -> dict:
         epoch = int(meta["epoch"])
         stopper = EarlyStopping(**meta["early_stopping"])
         end_detection = meta.get("end_detection")
+        if on_host:
+            if "env_state" not in meta:
+                raise CheckpointError(f"checkpoint in {run_dir} has no PyBullet env state: cannot resume maze_bullet")
+            obs = venv.vec.set_state(meta["env_state"])
+            if not np.array_equal(obs["pixels"], np.asarray(carry.env_state)):
+                raise CheckpointError(f"the PyBullet env state saved in {run_dir} does not reproduce the saved "
+                                      f"observations: refusing to resume")
     elif cfg.get("resume", False):
         print(f"resume=true but {run_dir} has no checkpoint yet: starting from scratch")
 
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
-    testset = evaluate.load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
-                                            dict(cfg["env"].get("options") or {}))
+    ts_name, ts_options = venv.testset if on_host else (cfg["env"]["name"], dict(cfg["env"].get("options") or {}))
+    testset = evaluate.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
     eval_fn = jax.jit(lambda phi, omega: evaluate.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega, testset,
                                                                    spec.n_stack))
     steps_per_epoch = xcfg.epoch_steps
@@ -165,8 +195,11 @@ def run(cfg: dict) -> dict:
             if cfg.get("video_every", 0) and epoch % int(cfg["video_every"]) == 0 and xcfg.uses_policy:
                 logger.video(step, "discovery_policy", _policy_video(venv, carry, xcfg, spec,
                                                                      int(cfg.get("video_steps", 100))))
-            ckpt.save(epoch, carry, {"epoch": epoch, "fingerprint": fingerprint,
-                                     "early_stopping": stopper.to_json(), "end_detection": end_detection})
+            meta = {"epoch": epoch, "fingerprint": fingerprint, "early_stopping": stopper.to_json(),
+                    "end_detection": end_detection}
+            if on_host:
+                meta["env_state"] = venv.vec.get_state()
+            ckpt.save(epoch, carry, meta)
             progress.update(steps_per_epoch, loss=f"{scalars['train/loss_next_obs']:.2f}")
             if stop:
                 summary["stopped"] = "early_stopping"
@@ -264,7 +297,8 @@ def _reconstruction(carry: xsrl.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spec) -
     the stacked frames side by side, uint8[2*64, n_stack*64, 3]."""
     nets = xsrl.make_nets(xcfg, spec)
     pred = jax.nn.sigmoid(nets.omega.apply(carry.xsrl.omega, carry.s[:1]))[0]  # [H, W, C]
-    obs = np.asarray(carry.env_state.obs["pixels"][0]).transpose(1, 2, 0)
+    pixels = carry.env_state if isinstance(carry.env_state, jax.Array) else carry.env_state.obs["pixels"]  # host env
+    obs = np.asarray(pixels[0]).transpose(1, 2, 0)
     pred = np.asarray(jnp.clip(pred * 255 + 0.5, 0, 255)).astype(np.uint8)
     n = spec.n_stack
     row = lambda x: np.concatenate([x[..., 3 * i:3 * i + 3] for i in range(n)], 1)  # noqa: E731

@@ -1,0 +1,34 @@
+"""XSRL on the PyBullet maze through the host path (xsrl_jax/host.py, env=maze_bullet)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from test_train import SMALL, _config, _leaves
+from xsrl_jax import train
+
+TINY = [o for o in SMALL if not o.startswith("algo.epoch_steps")] + ["algo.epoch_steps=32", "env=maze_bullet",
+                                                                      "eval_every=0", "recon_every=0"]
+
+
+def test_maze_bullet_trains_never_bumps_and_resumes_exactly(tmp_path):
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    full = train.run(_config(a, TINY + ["max_epochs=2"]))
+    assert full["epochs"] == 2 and np.isfinite(full["final_loss"])
+    rows = [json.loads(x) for x in open(tmp_path / "a" / "metrics.jsonl")]
+    assert sum(r.get("bump/unresolved", 0) for r in rows) == 0  # colliding actions were re-drawn
+    assert any("explore/end_reached" in r for r in rows) and (tmp_path / "a" / "visits").is_dir()
+    # one epoch, then a new process-like start that resumes: the PyBullet envs come back from the checkpoint
+    train.run(_config(b, TINY + ["max_epochs=1"]))
+    resumed = train.run(_config(b, TINY + ["max_epochs=2", "resume=true"]))
+    assert resumed["loss_history"] == full["loss_history"]
+    for x, y in zip(_leaves(a, 2), _leaves(b, 2)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_maze_bullet_bad_option():
+    with pytest.raises(ValueError, match="valid options"):
+        train.make_env({"name": "maze_bullet", "options": {"colour": 1}}, 2)
