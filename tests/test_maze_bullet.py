@@ -392,3 +392,23 @@ def test_ground_truth_yaw_is_pybullets(fast):
     fast.reset(heading=2.0)
     orn = fast.client.getBasePositionAndOrientation(fast.robot_id)[1]
     assert np.isclose(fast._read_pose()[2], p.getEulerFromQuaternion(orn)[2] % (2 * np.pi))
+
+
+def test_env_state_round_trip_continues_identically():
+    """get_state/set_state (checkpoints of maze_bullet runs): a restored env continues as the original does."""
+    a = MazeEnv(seed=4, distractor=True)
+    a.reset()
+    for act in ([0.5, -0.2], [1.0, 1.0], [0.0, 0.0]):
+        a.step(np.array(act, np.float32))
+    state = a.get_state()
+    b = MazeEnv(seed=99, distractor=True)
+    b.reset()
+    obs_b = b.set_state(state)
+    np.testing.assert_array_equal(obs_b["pixels"], a.frame().transpose(2, 0, 1))
+    for act in ([-1.0, 0.3], [0.2, 0.9]):
+        oa, *_ = a.step(np.array(act, np.float32))
+        ob, *_ = b.step(np.array(act, np.float32))
+        np.testing.assert_array_equal(oa["pixels"], ob["pixels"])
+        np.testing.assert_array_equal(oa["ground_truth"], ob["ground_truth"])
+    a.close()
+    b.close()
