@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
-from xsrl_jax import evaluate, host, xsrl
+from xsrl_jax import evaluate, host, parallel, xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError
 from xsrl_jax.logging import Progress, RunLogger
 
@@ -113,12 +113,20 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
         json.dump(cfg, f, indent=1, default=str)
 
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
+    if on_host and str(cfg.get("devices", 1)) != "1":
+        raise ValueError(f"devices={cfg.get('devices')}: the host env {cfg['env']['name']!r} runs on one device")
     if on_host:  # PyBullet steps on the host; the same jitted updates around it
         epoch_fn = host.make_epoch(venv, xcfg, spec)
         carry = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(int(cfg["seed"])))
     else:
-        epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
         carry = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))
+        devices = parallel.resolve_devices(cfg.get("devices", 1), num_envs)
+        if len(devices) > 1:  # agents split over the devices, gradients all-reduced inside the jitted epoch
+            mesh = parallel.make_mesh(devices)
+            carry = parallel.shard(carry, mesh, num_envs)
+            epoch_fn = parallel.jit_epoch(xsrl.make_epoch(venv, xcfg, spec), carry, mesh, num_envs)
+        else:
+            epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
     es_cfg = cfg["early_stopping"]
     stopper = EarlyStopping(window=es_cfg["window"], patience=es_cfg["patience"], min_epochs=es_cfg["min_epochs"],
                             rel_tol=es_cfg["rel_tol"])

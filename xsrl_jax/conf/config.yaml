@@ -7,6 +7,7 @@ defaults:
 
 seed: 0
 num_envs: 32               # agents (the original: 32)
+devices: 1                 # data-parallel over the agents: 1, N (first N devices) or all
 run_dir: runs/${env.name}_${algo.name}_s${seed}
 resume: false              # continue from run_dir's last checkpoint (bit-for-bit)
 max_steps: 0               # step budget (training steps = env steps of all agents); 0: none
