@@ -23,6 +23,7 @@ import jax
 import envs_mjx
 from benchutil import timed
 from envs_mjx import render as rnd
+from envs_mjx.maze import Maze
 
 
 def bench_env(name: str, batch: int, steps: int, repeats: int, parts=("env", "physics", "render"),
@@ -45,15 +46,16 @@ def bench_env(name: str, batch: int, steps: int, repeats: int, parts=("env", "ph
     def physics_rollout(data, actions):
         return jax.lax.scan(lambda d, a: (jax.vmap(decision_physics)(d, a), None), data, actions)[0]
 
+    kinematic = isinstance(env, Maze)  # the maze has no physics: env step and renderer only
     out = {}
     if "env" in parts:
         out["env"] = batch * steps / timed(env_rollout, state, actions, repeats=repeats)
-    if "physics" in parts:
+    if "physics" in parts and not kinematic:
         out["physics"] = batch * steps / timed(physics_rollout, state.pipeline_state, actions, repeats=repeats)
     if "render" not in parts:
         return out
     # renderer alone, on the states of a short rollout of the physics
-    data = physics_rollout(state.pipeline_state, actions[: min(steps, 4)])
+    data = state.pipeline_state if kinematic else physics_rollout(state.pipeline_state, actions[: min(steps, 4)])
     for winner in winners:
         for size in (64, 96):
             rays = rnd.camera_rays(size, size, env.config.fovy)
@@ -62,6 +64,9 @@ def bench_env(name: str, batch: int, steps: int, repeats: int, parts=("env", "ph
             def render_batch(data, rays=rays, winner=winner):
                 def one(d):
                     pos, mat = env.camera(d)
+                    if kinematic:
+                        return rnd.render(env.scene, rays, env._geom_xpos, env._geom_xmat, pos, mat, winner=winner,
+                                          rgb=env.geom_rgb(d))[0]
                     return rnd.render(env.scene, rays, d.geom_xpos, d.geom_xmat, pos, mat, winner=winner)[0]
 
                 return jax.vmap(one)(data)
