@@ -198,3 +198,23 @@ def test_training_records_the_end_of_maze_crossing(tmp_path):
     assert det == summary["end_detection"] and 1 <= det["gradients"] <= 32 and det["steps"] == 2 * det["gradients"]
     visits = np.load(tmp_path / "run" / "visits" / "visits_E000001.npy")
     assert visits.sum() == 2 * 32 and visits.shape == (45, 60)
+
+
+def test_figure6_summary_and_plot(tmp_path):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import figure6
+
+    rows = [{"algo": a, "distractor": d, "seed": s, "reached": r, "steps": n, "budget": 5000}
+            for a, d, s, r, n in [("xsrl", False, 0, True, 1000), ("xsrl", False, 1, True, 3000),
+                                  ("xsrl_random", False, 0, False, 5000), ("xsrl_random", False, 1, True, 4000),
+                                  ("xsrl", True, 0, True, 2000)]]
+    groups = figure6.summarise(rows)
+    g = {(x["algo"], x["distractor"]): x for x in groups}
+    assert g[("xsrl", False)]["mean_steps"] == 2000 and g[("xsrl", False)]["reached"] == 2
+    lo, hi = g[("xsrl", False)]["ci95"]
+    assert 1000 <= lo <= 2000 <= hi <= 3000
+    assert g[("xsrl_random", False)]["mean_is_lower_bound"] and not g[("xsrl", True)]["mean_is_lower_bound"]
+    figure6.plot(rows, groups, str(tmp_path / "f6.png"))
+    assert (tmp_path / "f6.png").stat().st_size > 1000
