@@ -92,7 +92,7 @@ class MjxRunner:
         rec = _Recorder()
         rec.add(state.pipeline_state.qpos, state.pipeline_state.qvel, state.obs, *self.mask(state.pipeline_state))
         n = steps if actions is None else len(actions)
-        acts, score = [], 0.0
+        acts = []
         for t in range(n):
             a = np.asarray(actions[t] if actions is not None else policy(np.asarray(state.obs["ground_truth"]), t),
                            np.float32)
