@@ -1,0 +1,258 @@
+"""Table 4, Figure 7 and Figure 4 of the paper from this project's run directories.
+
+    python scripts/table4.py --runs runs/transfer --srl runs --out runs/table4
+
+- Table 4: the final score of every transfer run (``result.json`` of ``python -m xsrl_jax.transfer``: 100
+  deterministic episodes, scored as the original) normalised with the original's constants (spec 6.7), per env and
+  representation: mean +- std over runs, and the interquartile mean with a 95 % stratified-bootstrap confidence
+  interval (``rliable``).
+- Figure 7: the learning curves (normalised evaluation score against gradient steps), mean +- std over runs.
+- Figure 4: the test-set prediction error of the SRL runs (XSRL's next-frame error, RAE's reconstruction error,
+  both per-image SSE / n_stack) over training, and its final value per method. SRL runs are the directories under
+  ``--srl`` holding ``config.json`` and ``summary.json``, plus the runs the transfer results name.
+
+Writes ``table4.md`` (what is printed), ``table4.json``, ``fig7_learning_curves.png`` and
+``fig4_prediction_error.png`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import warnings
+from collections import defaultdict
+
+import numpy as np
+
+from xsrl_jax.logging import read_metrics
+from xsrl_jax.transfer import LABELS, SCORE_RANGE, normalise_score
+
+ENV_ORDER = ["maze", "pendulum", "cheetah"]
+ROW_ORDER = ["XSRL", "XSRL-MaxEnt", "XSRL-random", "RAE", "RAE-explor", "random network", "ground truth",
+             "position", "open-loop"]
+
+
+# ------------------------------------------------------------------------------------------------- collect
+def find_results(roots: list[str]) -> list[dict]:
+    out = []
+    for root in roots:
+        for dirpath, _, files in os.walk(root):
+            if "result.json" in files:
+                with open(os.path.join(dirpath, "result.json")) as f:
+                    res = json.load(f)
+                if "final_score" not in res or "env" not in res:
+                    continue
+                res["dir"] = dirpath
+                res["final_score_normalised"] = float(normalise_score(res["env"], res["final_score"]))
+                out.append(res)
+    return sorted(out, key=lambda r: r["dir"])
+
+
+def srl_label(cfg: dict) -> str | None:
+    if "rae" in cfg:
+        return LABELS["rae_explor" if cfg["rae"].get("explor") else "rae"]
+    if "algo" in cfg:
+        return LABELS.get(cfg["algo"].get("name", "xsrl"), cfg["algo"].get("name"))
+    return None
+
+
+def find_srl_runs(roots: list[str], results: list[dict]) -> list[dict]:
+    dirs = set()
+    for root in roots:
+        for dirpath, _, files in os.walk(root):
+            if "config.json" in files and "summary.json" in files:
+                dirs.add(os.path.abspath(dirpath))
+    for r in results:
+        d = (r.get("repr_meta") or {}).get("run_dir")
+        if d and os.path.exists(os.path.join(d, "summary.json")):
+            dirs.add(os.path.abspath(d))
+    runs = []
+    for d in sorted(dirs):
+        with open(os.path.join(d, "config.json")) as f:
+            cfg = json.load(f)
+        label = srl_label(cfg)
+        if label is None:
+            continue
+        with open(os.path.join(d, "summary.json")) as f:
+            summary = json.load(f)
+        key = "test/reconstruction_error" if "rae" in cfg else "test/next_frame_error"
+        final = summary.get("test_reconstruction_error" if "rae" in cfg else "test_next_frame_error")
+        curve = [(m["step"], m[key]) for m in read_metrics(d) if key in m]
+        runs.append({"dir": d, "env": cfg["env"]["name"], "label": label, "final": final, "curve": curve})
+    return runs
+
+
+# -------------------------------------------------------------------------------------------------- stats
+def iqm_ci(groups: dict[str, np.ndarray], reps: int, seed: int = 0) -> dict[str, tuple[float, float, float]]:
+    """IQM and its 95 % stratified-bootstrap CI per group (rliable); one task per group here."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = {k: np.asarray(v, np.float64).reshape(-1, 1) for k, v in groups.items()}
+    with warnings.catch_warnings():  # arch: "random_state is deprecated" (rliable 1.2 still passes it)
+        warnings.simplefilter("ignore", FutureWarning)
+        point, ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+                                               random_state=np.random.RandomState(seed))
+    return {k: (float(point[k][0]), float(ci[k][0, 0]), float(ci[k][1, 0])) for k in scores}
+
+
+def table(results: list[dict], reps: int) -> dict:
+    by = defaultdict(list)
+    for r in results:
+        by[(r["env"], r["label"])].append(r["final_score_normalised"])
+    envs = [e for e in ENV_ORDER if any(k[0] == e for k in by)] + sorted({k[0] for k in by} - set(ENV_ORDER))
+    rows = [lab for lab in ROW_ORDER if any(k[1] == lab for k in by)] + sorted({k[1] for k in by} - set(ROW_ORDER))
+    cells: dict = {}
+    for env in envs:
+        groups = {lab: np.array(by[(env, lab)]) for lab in rows if (env, lab) in by}
+        iqms = iqm_ci(groups, reps) if groups else {}
+        for lab, v in groups.items():
+            cells[f"{env}/{lab}"] = {"n": int(v.size), "mean": float(v.mean()), "std": float(v.std()),
+                                     "iqm": iqms[lab][0], "iqm_ci": [iqms[lab][1], iqms[lab][2]],
+                                     "values": v.tolist()}
+    return {"envs": envs, "rows": rows, "cells": cells}
+
+
+def markdown(tab: dict, srl: list[dict]) -> str:
+    envs, rows, cells = tab["envs"], tab["rows"], tab["cells"]
+    lines = ["## Table 4: normalised final score (100 deterministic episodes; (score - lo) / (hi - lo), spec 6.7)", ""]
+    lines.append("| representation | " + " | ".join(f"{e} mean ± std (n)" for e in envs) + " | "
+                 + " | ".join(f"{e} IQM [95% CI]" for e in envs) + " |")
+    lines.append("|" + "---|" * (1 + 2 * len(envs)))
+    for lab in rows:
+        a, b = [], []
+        for e in envs:
+            c = cells.get(f"{e}/{lab}")
+            a.append(f"{c['mean']:.3f} ± {c['std']:.3f} ({c['n']})" if c else "-")
+            b.append(f"{c['iqm']:.3f} [{c['iqm_ci'][0]:.3f}, {c['iqm_ci'][1]:.3f}]" if c else "-")
+        lines.append(f"| {lab} | " + " | ".join(a + b) + " |")
+    lines.append("")
+    lines.append("constants (lo, hi): " + ", ".join(f"{e} {SCORE_RANGE[e]}" for e in envs if e in SCORE_RANGE))
+    if srl:
+        lines += ["", "## Figure 4: test-set prediction error at the end of SRL training (per-image SSE / n_stack)", "",
+                  "| env | method | mean ± std (n) |", "|---|---|---|"]
+        by = defaultdict(list)
+        for r in srl:
+            if r["final"] is not None:
+                by[(r["env"], r["label"])].append(r["final"])
+        for (env, lab), v in sorted(by.items(), key=lambda kv: (_order(ENV_ORDER, kv[0][0]),
+                                                                 _order(ROW_ORDER, kv[0][1]))):
+            v = np.array(v)
+            lines.append(f"| {env} | {lab} | {v.mean():.2f} ± {v.std():.2f} ({v.size}) |")
+    return "\n".join(lines) + "\n"
+
+
+def _order(order: list[str], x: str) -> int:
+    return order.index(x) if x in order else len(order)
+
+
+# ------------------------------------------------------------------------------------------------- figures
+def _mean_std_curves(curves: list[list[tuple[float, float]]], points: int = 100):
+    """Mean and std over runs on a common x grid (each run interpolated; up to the shortest run's end)."""
+    curves = [np.asarray(c, np.float64) for c in curves if len(c)]
+    if not curves:
+        return None
+    if all(len(c) == 1 for c in curves):
+        ys = np.array([c[0, 1] for c in curves])
+        return np.array([np.mean([c[0, 0] for c in curves])]), ys.mean(0), ys.std(0)
+    end = min(c[-1, 0] for c in curves)
+    start = max(c[0, 0] for c in curves)
+    x = np.linspace(start, end, points) if end > start else np.array([end])
+    ys = np.stack([np.interp(x, c[:, 0], c[:, 1]) for c in curves])
+    return x, ys.mean(0), ys.std(0)
+
+
+def plot_curves(results: list[dict], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = [e for e in ENV_ORDER if any(r["env"] == e for r in results)]
+    envs += sorted({r["env"] for r in results} - set(envs))
+    fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(5 * max(len(envs), 1), 3.6), squeeze=False)
+    for ax, env in zip(axes[0], envs):
+        by = defaultdict(list)
+        for r in results:
+            if r["env"] == env:
+                by[r["label"]].append([(p["gradient_steps"], p["eval/score_normalised"]) for p in r.get("curve", [])])
+        for lab in sorted(by, key=lambda x: _order(ROW_ORDER, x)):
+            ms = _mean_std_curves(by[lab])
+            if ms is None:
+                continue
+            x, m, s = ms
+            line, = ax.plot(x, m, label=f"{lab} ({len(by[lab])})", marker="o" if x.size == 1 else None)
+            ax.fill_between(x, m - s, m + s, alpha=0.2, color=line.get_color())
+        ax.set_title(env)
+        ax.set_xlabel("gradient steps")
+        ax.set_ylabel("normalised score")
+        ax.legend(fontsize=7)
+    fig.suptitle("SAC on frozen representations (mean ± std over runs)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_prediction_error(srl: list[dict], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = [e for e in ENV_ORDER if any(r["env"] == e for r in srl)] + sorted({r["env"] for r in srl} - set(ENV_ORDER))
+    fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(5 * max(len(envs), 1), 3.6), squeeze=False)
+    for ax, env in zip(axes[0], envs):
+        by = defaultdict(list)
+        for r in srl:
+            if r["env"] == env:
+                by[r["label"]].append(r["curve"])
+        for lab in sorted(by, key=lambda x: _order(ROW_ORDER, x)):
+            ms = _mean_std_curves(by[lab])
+            if ms is None:
+                continue
+            x, m, s = ms
+            line, = ax.plot(x, m, label=f"{lab} ({len(by[lab])})", marker="o" if x.size == 1 else None)
+            ax.fill_between(x, m - s, m + s, alpha=0.2, color=line.get_color())
+        ax.set_title(env)
+        ax.set_xlabel("training steps")
+        ax.set_ylabel("test-set error (SSE / n_stack)")
+        ax.legend(fontsize=7)
+    fig.suptitle("Test-set prediction error (XSRL: next frame; RAE: reconstruction)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# -------------------------------------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", nargs="+", default=["runs/transfer"], help="directories searched for result.json")
+    ap.add_argument("--srl", nargs="*", default=[], help="directories searched for XSRL / RAE runs (Figure 4)")
+    ap.add_argument("--out", default="runs/table4")
+    ap.add_argument("--reps", type=int, default=2000, help="bootstrap replications for the IQM CIs")
+    args = ap.parse_args(argv)
+    results = find_results(args.runs)
+    if not results:
+        raise SystemExit(f"no transfer result.json under {args.runs}")
+    srl = find_srl_runs(args.srl, results)
+    tab = table(results, args.reps)
+    os.makedirs(args.out, exist_ok=True)
+    text = markdown(tab, srl)
+    print(text)
+    with open(os.path.join(args.out, "table4.md"), "w") as f:
+        f.write(text)
+    plot_curves(results, os.path.join(args.out, "fig7_learning_curves.png"))
+    if srl:
+        plot_prediction_error(srl, os.path.join(args.out, "fig4_prediction_error.png"))
+    report = {"table": tab, "runs": [{k: r[k] for k in ("dir", "env", "label", "seed", "final_score",
+                                                        "final_score_normalised")} for r in results],
+              "srl": [{k: r[k] for k in ("dir", "env", "label", "final")} for r in srl]}
+    with open(os.path.join(args.out, "table4.json"), "w") as f:
+        json.dump(report, f, indent=1)
+    return report
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,3 @@
+name: pendulum
+options: {}                # envs_mjx.make(name, mode='task', **options): task_horizon, substeps, ...
+sac_timesteps: 3000000     # SAC env steps (the original's curves stop at 0.9M gradient steps)
