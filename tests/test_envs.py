@@ -12,7 +12,7 @@ import pytest
 
 import envs_mjx
 
-NAMES = envs_mjx.names()
+NAMES = ["cheetah", "pendulum"]  # the physics envs (the maze, kinematic and 3-channel, has tests/test_maze.py)
 GT_DIM = {"pendulum": 5, "cheetah": 18}
 B = 2
 
