@@ -55,6 +55,7 @@ class EnvConfig:
     solver_iterations: int = 0  # > 0 overrides the model's <option iterations>
     ls_iterations: int = 0  # > 0 overrides the model's <option ls_iterations>
     fovy: float = 60.0  # spec 2.3
+    pixels: bool = True  # False: no rendering at all, the frames are zeros (state-based baselines, spec 7)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -180,8 +181,10 @@ class PixelEnv(Env):
     def render(self, data: mjx.Data) -> jax.Array:
         """Observation frame uint8[3, 64, 64] (channels first): rendered at 96x96 and resized as cv2.INTER_CUBIC
         does (spec 1.3, 13)."""
-        rgb, _ = self.render_full(data)
         size = self.config.image_size
+        if not self.config.pixels:
+            return jnp.zeros((3, size, size), jnp.uint8)
+        rgb, _ = self.render_full(data)
         if size != self.config.render_size:
             # interleaved [H, W, 3] into the resize: 14 ms per cheetah decision at B=1 on CPU, against 21 ms for
             # resizing the channel planes (equal at B=32)

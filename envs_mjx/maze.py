@@ -189,8 +189,10 @@ class Maze(PixelEnv):
 
     def render(self, ps: MazeState) -> jax.Array:
         """Observation frame uint8[3, 64, 64]: 96x96 render, cubic resize (spec 1.3)."""
-        rgb, _ = self.render_full(ps)
         size = self.config.image_size
+        if not self.config.pixels:
+            return jnp.zeros((3, size, size), jnp.uint8)
+        rgb, _ = self.render_full(ps)
         if size != self.config.render_size:
             rgb = resize_cubic_uint8(rgb, (size, size))
         return rgb.transpose(2, 0, 1)

@@ -73,13 +73,9 @@ def make_task_env(name: str, pixels: bool = True, **options):
     if name not in envs_mjx.names():
         raise ReprError(f"unknown env {name!r}; valid names: {envs_mjx.names()}")
     options = {"check_actions": False, **options}
-    env = envs_mjx.make(name, mode="task", **options)
     if not pixels:
-        size = env.config.image_size
-        blank = np.zeros((3, size, size), np.uint8)
-        # an instance attribute shadows PixelEnv.render: no ray casting at all (TODO: an env option for this)
-        env.render = lambda data: jnp.asarray(blank)
-    return env
+        options["pixels"] = False  # no ray casting at all
+    return envs_mjx.make(name, mode="task", **options)
 
 
 # ------------------------------------------------------------------------------------------- representations
