@@ -41,7 +41,7 @@ import envs_mjx
 from envs_mjx.wrappers import staggered_horizons
 from xsrl_jax import networks as nw
 from xsrl_jax import xsrl
-from xsrl_jax.checkpoint import Checkpointer, CheckpointError
+from xsrl_jax.checkpoint import Checkpointer
 
 IMAGE_PIXELS = 3 * 64 * 64  # spec 5: pp = prod([3, 64, 64]) / state_dim (not multiplied by n_stack)
 EXPLOR_HORIZON = 250  # spec 5: RAE-explor torque envs, episodes of 250..281 decisions
@@ -285,7 +285,7 @@ def run(cfg: dict) -> dict:
     """Trains an RAE from a plain config dict (the resolved Hydra config); returns the summary."""
     from xsrl_jax import evaluate
     from xsrl_jax.logging import Progress, RunLogger
-    from xsrl_jax.train import EarlyStopping
+    from xsrl_jax.train import start_or_resume
 
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
@@ -305,20 +305,8 @@ def run(cfg: dict) -> dict:
     epoch_fn = jax.jit(make_epoch(venv, rcfg, n_stack, policy), donate_argnums=0)
     carry = jax.jit(lambda k: init_carry(venv, rcfg, k))(jax.random.PRNGKey(int(cfg["seed"])))
     es = cfg["early_stopping"]
-    stopper = EarlyStopping(window=es["window"], patience=es["patience"], min_epochs=es["min_epochs"],
-                            rel_tol=es["rel_tol"])
     fingerprint = {"env": cfg["env"], "rae": cfg["rae"], "num_envs": num_envs, "seed": int(cfg["seed"])}
-    epoch = 0
-    if ckpt.latest_step() is not None:
-        if not cfg.get("resume", False):
-            raise RAEError(f"{run_dir} already holds checkpoints (last epoch {ckpt.latest_step()}); pass "
-                           f"resume=true to continue it, or choose another run_dir")
-        carry, meta = ckpt.restore(carry)
-        if meta.get("fingerprint") != json.loads(json.dumps(fingerprint)):
-            raise CheckpointError(f"checkpoint in {run_dir} was made with {meta.get('fingerprint')}, not with this "
-                                  f"config {fingerprint}: refusing to resume it")
-        epoch = int(meta["epoch"])
-        stopper = EarlyStopping(**meta["early_stopping"])
+    carry, _, epoch, stopper = start_or_resume(ckpt, carry, cfg, fingerprint, RAEError)
 
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
     testset = evaluate.load_or_make_testset(env_name, cfg.get("testset_dir", "runs/testsets"),

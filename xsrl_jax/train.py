@@ -88,6 +88,28 @@ class EarlyStopping:
         return dataclasses.asdict(self)
 
 
+def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, fingerprint: dict, error_cls=RuntimeError):
+    """A fresh start, or (``resume=true``) the last checkpoint of ``ckpt`` if it was made with ``fingerprint``.
+
+    Returns (carry, meta or None, epoch, early stopper). Checkpoints without ``resume=true`` raise ``error_cls``;
+    a checkpoint of another config raises CheckpointError (never a silent restart)."""
+    es = cfg["early_stopping"]
+    stopper = EarlyStopping(window=es["window"], patience=es["patience"], min_epochs=es["min_epochs"],
+                            rel_tol=es["rel_tol"])
+    if ckpt.latest_step() is None:
+        if cfg.get("resume", False):
+            print(f"resume=true but {ckpt.directory} has no checkpoint yet: starting from scratch")
+        return carry, None, 0, stopper
+    if not cfg.get("resume", False):
+        raise error_cls(f"{cfg['run_dir']} already holds checkpoints (last epoch {ckpt.latest_step()}); pass "
+                        f"resume=true to continue it, or choose another run_dir")
+    carry, meta = ckpt.restore(carry)
+    if meta.get("fingerprint") != json.loads(json.dumps(fingerprint)):
+        raise CheckpointError(f"checkpoint in {cfg['run_dir']} was made with {meta.get('fingerprint')}, "
+                              f"not with this config {fingerprint}: refusing to resume it")
+    return carry, meta, int(meta["epoch"]), EarlyStopping(**meta["early_stopping"])
+
+
 # --------------------------------------------------------------------------------------------------------- run
 def run(cfg: dict) -> dict:
     """Trains from a plain config dict (the resolved Hydra config); returns the summary."""
@@ -127,22 +149,10 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
             epoch_fn = parallel.jit_epoch(xsrl.make_epoch(venv, xcfg, spec), carry, mesh, num_envs)
         else:
             epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
-    es_cfg = cfg["early_stopping"]
-    stopper = EarlyStopping(window=es_cfg["window"], patience=es_cfg["patience"], min_epochs=es_cfg["min_epochs"],
-                            rel_tol=es_cfg["rel_tol"])
     fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": num_envs, "seed": int(cfg["seed"])}
-    epoch = 0
+    carry, meta, epoch, stopper = start_or_resume(ckpt, carry, cfg, fingerprint, TrainingError)
     end_detection = None  # maze: when an agent first crossed the end-of-maze line (Figure 6)
-    if ckpt.latest_step() is not None:
-        if not cfg.get("resume", False):
-            raise TrainingError(f"{run_dir} already holds checkpoints (last epoch {ckpt.latest_step()}); pass "
-                                f"resume=true to continue it, or choose another run_dir")
-        carry, meta = ckpt.restore(carry)
-        if meta.get("fingerprint") != json.loads(json.dumps(fingerprint)):
-            raise CheckpointError(f"checkpoint in {run_dir} was made with {meta.get('fingerprint')}, "
-                                  f"not with this config {fingerprint}: refusing to resume it")
-        epoch = int(meta["epoch"])
-        stopper = EarlyStopping(**meta["early_stopping"])
+    if meta is not None:
         end_detection = meta.get("end_detection")
         if on_host:
             if "env_state" not in meta:
@@ -151,8 +161,6 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
             if not np.array_equal(obs["pixels"], np.asarray(carry.env_state)):
                 raise CheckpointError(f"the PyBullet env state saved in {run_dir} does not reproduce the saved "
                                       f"observations: refusing to resume")
-    elif cfg.get("resume", False):
-        print(f"resume=true but {run_dir} has no checkpoint yet: starting from scratch")
 
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
     ts_name, ts_options = venv.testset if on_host else (cfg["env"]["name"], dict(cfg["env"].get("options") or {}))
