@@ -164,20 +164,21 @@ def _mean_std_curves(curves: list[list[tuple[float, float]]], points: int = 100)
     return x, ys.mean(0), ys.std(0)
 
 
-def plot_curves(results: list[dict], path: str) -> None:
+def _plot_by_env(rows: list[dict], curve, path: str, xlabel: str, ylabel: str, title: str) -> None:
+    """One panel per env, one mean +- std curve per label; ``curve(row)`` -> [(x, y), ...]."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    envs = [e for e in ENV_ORDER if any(r["env"] == e for r in results)]
-    envs += sorted({r["env"] for r in results} - set(envs))
+    envs = [e for e in ENV_ORDER if any(r["env"] == e for r in rows)]
+    envs += sorted({r["env"] for r in rows} - set(envs))
     fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(5 * max(len(envs), 1), 3.6), squeeze=False)
     for ax, env in zip(axes[0], envs):
         by = defaultdict(list)
-        for r in results:
+        for r in rows:
             if r["env"] == env:
-                by[r["label"]].append([(p["gradient_steps"], p["eval/score_normalised"]) for p in r.get("curve", [])])
+                by[r["label"]].append(curve(r))
         for lab in sorted(by, key=lambda x: _order(ROW_ORDER, x)):
             ms = _mean_std_curves(by[lab])
             if ms is None:
@@ -186,43 +187,25 @@ def plot_curves(results: list[dict], path: str) -> None:
             line, = ax.plot(x, m, label=f"{lab} ({len(by[lab])})", marker="o" if x.size == 1 else None)
             ax.fill_between(x, m - s, m + s, alpha=0.2, color=line.get_color())
         ax.set_title(env)
-        ax.set_xlabel("gradient steps")
-        ax.set_ylabel("normalised score")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
         ax.legend(fontsize=7)
-    fig.suptitle("SAC on frozen representations (mean ± std over runs)")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_curves(results: list[dict], path: str) -> None:
+    """Figure 7: normalised score against gradient steps."""
+    _plot_by_env(results, lambda r: [(p["gradient_steps"], p["eval/score_normalised"]) for p in r.get("curve", [])],
+                 path, "gradient steps", "normalised score", "SAC on frozen representations (mean ± std over runs)")
 
 
 def plot_prediction_error(srl: list[dict], path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    envs = [e for e in ENV_ORDER if any(r["env"] == e for r in srl)] + sorted({r["env"] for r in srl} - set(ENV_ORDER))
-    fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(5 * max(len(envs), 1), 3.6), squeeze=False)
-    for ax, env in zip(axes[0], envs):
-        by = defaultdict(list)
-        for r in srl:
-            if r["env"] == env:
-                by[r["label"]].append(r["curve"])
-        for lab in sorted(by, key=lambda x: _order(ROW_ORDER, x)):
-            ms = _mean_std_curves(by[lab])
-            if ms is None:
-                continue
-            x, m, s = ms
-            line, = ax.plot(x, m, label=f"{lab} ({len(by[lab])})", marker="o" if x.size == 1 else None)
-            ax.fill_between(x, m - s, m + s, alpha=0.2, color=line.get_color())
-        ax.set_title(env)
-        ax.set_xlabel("training steps")
-        ax.set_ylabel("test-set error (SSE / n_stack)")
-        ax.legend(fontsize=7)
-    fig.suptitle("Test-set prediction error (XSRL: next frame; RAE: reconstruction)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    """Figure 4: test-set prediction error of XSRL and RAE against training steps."""
+    _plot_by_env(srl, lambda r: r["curve"], path, "training steps", "test-set error (SSE / n_stack)",
+                 "Test-set prediction error (XSRL: next frame; RAE: reconstruction)")
 
 
 # -------------------------------------------------------------------------------------------------------- main
