@@ -36,7 +36,8 @@ def make(name: str, mode: str = "srl", num_envs: int | None = None, **overrides)
     cls = _env_class(name)
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; valid modes: {list(MODES)}")
-    fields = [f.name for f in dataclasses.fields(cls.config_cls) if f.name != "mode"]
+    fields = [f.name for f in dataclasses.fields(cls.config_cls)
+              if f.name != "mode" and f.name not in cls.unsupported_options]
     unknown = sorted(set(overrides) - set(fields))
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for env {name!r}; valid options: {fields}")

@@ -89,6 +89,7 @@ class PixelEnv(Env):
     track_body: ClassVar[str]  # the camera follows this body in x and y (spec 2.3)
     config_cls: ClassVar[type[EnvConfig]] = EnvConfig
     score_is_progress: ClassVar[bool] = False  # info['score']: accumulated progress (True) or the return
+    unsupported_options: ClassVar[tuple[str, ...]] = ()  # EnvConfig fields that mean nothing for this env
 
     def __init__(self, config: EnvConfig):
         self.config = config

@@ -123,6 +123,7 @@ class Maze(PixelEnv):
     xml = "maze.xml"
     config_cls = MazeConfig
     episode_end_keys = PixelEnv.episode_end_keys + ("bumped", "end_reached")
+    unsupported_options = ("substeps", "solver_iterations", "ls_iterations", "terminate_on_fall")  # no physics
     visit_extent = ((0.0, 6.0), (0.0, 4.5))  # x, y range of the visited-positions map
 
     def __init__(self, config: MazeConfig):  # noqa: D107  (no physics: PixelEnv.__init__ is not used)

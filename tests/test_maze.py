@@ -120,6 +120,8 @@ def test_bad_inputs():
         envs_mjx.make("maze", start_pos=(3.0, 2.25))
     with pytest.raises(ValueError, match="unknown option"):
         envs_mjx.make("maze", colour=1)
+    with pytest.raises(ValueError, match="unknown option"):  # physics options mean nothing here
+        envs_mjx.make("maze", substeps=2)
     with pytest.raises(ValueError, match="action_repeat and n_stack"):
         envs_mjx.make("maze", action_repeat=4)
     with pytest.raises(ValueError, match="unknown start"):
