@@ -103,9 +103,9 @@ def main() -> None:
             rows.append({"env": name, "batch": batch, **r})
             print(f"{name:9s} B={batch:<6d} " + "  ".join(f"{k}={v:,.2f}" if k == "env_over_physics" else
                                                           f"{k}={v:,.0f}" for k, v in r.items()), flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=1)
+            if args.json:  # after every row: a run cut by a time limit keeps what it measured
+                with open(args.json, "w") as f:
+                    json.dump({"meta": meta, "rows": rows}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ import envs_mjx
 from benchutil import timed
 from xsrl_jax import networks, xsrl
 
+PRECISIONS = ["default", "float32", "tensorfloat32", "bfloat16"]
+
 
 def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[str, float]:
     venv = envs_mjx.make(name, num_envs=batch, check_actions=False)
@@ -69,11 +71,16 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=64)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--impl", default="auto", choices=["auto", "lax", "fast"])
+    p.add_argument("--matmul-precision", default=None, choices=PRECISIONS,
+                   help="jax_default_matmul_precision for the whole step (default: JAX's, TF32 on recent GPUs)")
     p.add_argument("--json", default=None)
     args = p.parse_args()
+    if args.matmul_precision:
+        jax.config.update("jax_default_matmul_precision", args.matmul_precision)
     dev = jax.devices()[0]
     meta = {"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
-            "python": platform.python_version(), "steps": args.steps}
+            "python": platform.python_version(), "steps": args.steps, "impl": args.impl,
+            "matmul_precision": args.matmul_precision or "default"}
     print(json.dumps(meta))
     print(f"{'env':9s} {'B':>5s} {'train ms':>9s} {'env ms':>8s} {'nets ms':>8s} {'train/env':>9s} "
           f"{'train steps/s':>13s} {'agent-steps/s':>14s}")
@@ -85,9 +92,9 @@ def main() -> None:
             print(f"{name:9s} {batch:5d} {r['train_ms']:9.1f} {r['env_ms']:8.1f} {r['nets_ms']:8.1f} "
                   f"{r['train_ms'] / r['env_ms']:9.2f} {r['train_steps_per_s']:13.1f} "
                   f"{r['train_agent_steps_per_s']:14,.0f}", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=1)
+            if args.json:  # after every row: a run cut by a time limit keeps what it measured
+                with open(args.json, "w") as f:
+                    json.dump({"meta": meta, "rows": rows}, f, indent=1)
 
 
 if __name__ == "__main__":
