@@ -1,0 +1,207 @@
+"""The paper's whole pipeline per env on one machine, resumable: Table 4, Figure 4, Figure 6, Figure 7.
+
+    python scripts/reproduce.py --envs pendulum --seeds 0 1 2 --out runs/repro --time-limit 3000      # GPU round
+    python scripts/reproduce.py --envs pendulum maze --seeds 0 --quick --out /tmp/repro               # CPU smoke
+
+Per env, in this order (cheapest and most needed first), each job a CLI of this project in its own process:
+1. ``xsrl_jax.transfer repr=ground_truth`` (its policy is RAE-explor's expert on pendulum/cheetah; a Table 4 row);
+2. ``xsrl_jax.train algo=xsrl`` (XSRL pretraining, ``--srl-steps`` budget, early stopping as the original);
+3. ``xsrl_jax.rae`` and ``xsrl_jax.rae rae.explor=true`` (the RAE baselines, same budget);
+4. ``xsrl_jax.transfer`` on xsrl, rae, rae_explor, random_network, open_loop (and position on the pendulum);
+5. maze only: ``scripts/figure6.py`` (XSRL vs MaxEnt vs random, with and without the distractor);
+then ``scripts/table4.py`` over everything, and ``--pack DIR`` copies the small results (at most 8 files: the
+report's markdown/JSON/figures and one tarball of every run's JSON) for bringing back from a device machine.
+
+Resumable: a job whose result is on disk (``summary.json`` for pretraining, ``result.json`` for transfer) is not
+run again; a pretraining job cut by ``--time-limit`` (SIGTERM, then SIGKILL) continues from its last epoch
+checkpoint next time (``resume=true``); a cut SAC run starts over (Brax SAC keeps no checkpoint). Every job gets
+the time that is left, so a round ends on time and the next round picks up where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tarfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+ENVS = ("pendulum", "maze", "cheetah")
+TRANSFER_REPRS = {"pendulum": ["ground_truth", "position", "open_loop", "random_network", "xsrl", "rae", "rae_explor"],
+                  "maze": ["ground_truth", "open_loop", "random_network", "xsrl", "rae", "rae_explor"],
+                  "cheetah": ["ground_truth", "open_loop", "random_network", "xsrl", "rae", "rae_explor"]}
+
+
+class Clock:
+    def __init__(self, limit: float):
+        self.t0, self.limit = time.monotonic(), limit
+
+    def left(self) -> float:
+        return self.limit - (time.monotonic() - self.t0) if self.limit > 0 else float("inf")
+
+
+def run_job(name: str, cmd: list[str], done: str, clock: Clock, log: list, min_s: float, mark: bool = False) -> str:
+    """Runs ``cmd`` unless ``done`` exists; returns 'done', 'ran', 'cut', 'failed' or 'skipped' (no time).
+    ``mark``: the job writes no result file of its own; ``done`` is created when it exits with 0."""
+    if os.path.exists(done):
+        log.append({"job": name, "status": "done"})
+        return "done"
+    left = clock.left()
+    if left < min_s:
+        log.append({"job": name, "status": "skipped", "why": f"{left:.0f} s left"})
+        return "skipped"
+    print(f"[reproduce] {name}: {' '.join(cmd)}", flush=True)
+    t = time.monotonic()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [ROOT, HERE, os.environ.get("PYTHONPATH")])))
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True)
+    try:
+        rc = p.wait(timeout=None if left == float("inf") else left)
+        if mark and rc == 0:
+            open(done, "w").close()
+        status = "ran" if rc == 0 and os.path.exists(done) else "failed"
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGTERM)
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        rc, status = None, "cut"
+    log.append({"job": name, "status": status, "returncode": rc, "wall_s": round(time.monotonic() - t, 1)})
+    print(f"[reproduce] {name}: {status} in {time.monotonic() - t:.0f} s", flush=True)
+    return status
+
+
+def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str]]:
+    """(name, command, file that marks it done) for one env, in the order they run."""
+    py = sys.executable
+    out = os.path.abspath(args.out)
+    srl, tr = os.path.join(out, "srl"), os.path.join(out, "transfer")
+    train_q = ["preset=quick"] if args.quick else []
+    rae_q = ["rae_preset=quick"] if args.quick else []
+    tr_q = ["preset=quick"] if args.quick else []
+    srl_budget = [f"max_steps={args.srl_steps}"] if args.srl_steps else []
+    sac_budget = [f"sac.num_timesteps={args.sac_steps}"] if args.sac_steps else []
+    common = ["progress=false", f"testset_dir={os.path.join(out, 'testsets')}"]
+    jobs = []
+
+    def transfer(repr_name: str, seed: int, run_dir: str | None = None, tag: str | None = None):
+        d = os.path.join(tr, env, f"{tag or repr_name}_s{seed}")
+        repr_arg = "rae" if repr_name == "rae_explor" else repr_name
+        cmd = [py, "-m", "xsrl_jax.transfer", f"env={env}", f"repr={repr_arg}", f"seed={seed}", f"run_dir={d}",
+               "progress=false", *tr_q, *sac_budget]
+        if run_dir:
+            cmd.append(f"repr.run_dir={run_dir}")
+        jobs.append((f"{env}/transfer/{tag or repr_name}_s{seed}", cmd, os.path.join(d, "result.json")))
+        return d
+
+    gt_dir = os.path.join(tr, env, f"ground_truth_s{seeds[0]}")
+    for seed in seeds:  # 1. the ground-truth policy first: RAE-explor's expert needs it
+        transfer("ground_truth", seed)
+    for seed in seeds:  # 2. XSRL
+        d = os.path.join(srl, f"{env}_xsrl_s{seed}")
+        jobs.append((f"{env}/xsrl_s{seed}", [py, "-m", "xsrl_jax.train", f"env={env}", "algo=xsrl", f"seed={seed}",
+                                             f"run_dir={d}", f"resume={_has_ckpt(d)}", "video_every=0", *common,
+                                             *train_q, *srl_budget], os.path.join(d, "summary.json")))
+    for seed in seeds:  # 3. RAE and RAE-explor
+        for explor in (False, True):
+            name = "rae_explor" if explor else "rae"
+            d = os.path.join(srl, f"{env}_{name}_s{seed}")
+            cmd = [py, "-m", "xsrl_jax.rae", f"env={env}", f"seed={seed}", f"run_dir={d}", f"resume={_has_ckpt(d)}",
+                   *common, *rae_q, *srl_budget]
+            if explor:
+                cmd.append("rae.explor=true")
+                if env != "maze":
+                    cmd.append(f"rae.explor_policy={gt_dir}")
+            jobs.append((f"{env}/{name}_s{seed}", cmd, os.path.join(d, "summary.json")))
+    for seed in seeds:  # 4. SAC on every other representation
+        for r in TRANSFER_REPRS[env]:
+            if r == "ground_truth":
+                continue
+            if r in ("xsrl", "rae", "rae_explor"):
+                transfer(r, seed, os.path.join(srl, f"{env}_{r}_s{seed}"), tag=r)
+            else:
+                transfer(r, seed)
+    if env == "maze" and not args.no_figure6:  # 5. Figure 6
+        fig = os.path.join(out, "figure6")
+        cmd = [py, os.path.join(HERE, "figure6.py"), "--seeds", *map(str, seeds), "--out", fig,
+               "--max-steps", str(args.fig6_steps)]
+        if args.quick:
+            cmd += ["--num-envs", "4", "--epoch-steps", "256"]
+        jobs.append(("maze/figure6", cmd, os.path.join(fig, f"done_{'_'.join(map(str, seeds))}_{args.fig6_steps}")))
+    return jobs
+
+
+def _has_ckpt(d: str) -> str:
+    c = os.path.join(d, "checkpoints")
+    return str(os.path.isdir(c) and any(n.isdigit() for n in os.listdir(c))).lower()
+
+
+def pack(out: str, report: str, dest: str) -> list[str]:
+    """At most 8 small files: the report's files and one tarball of every run's JSON/JSONL (no checkpoints)."""
+    os.makedirs(dest, exist_ok=True)
+    files = []
+    for name in ("table4.md", "table4.json", "fig7_learning_curves.png", "fig4_prediction_error.png"):
+        if os.path.exists(os.path.join(report, name)):
+            shutil.copy(os.path.join(report, name), dest)
+            files.append(name)
+    for name in ("figure6.json", "figure6.png"):
+        p = os.path.join(out, "figure6", name)
+        if os.path.exists(p):
+            shutil.copy(p, dest)
+            files.append(name)
+    tar = os.path.join(dest, "runs_json.tgz")
+    with tarfile.open(tar, "w:gz") as t:
+        for dirpath, dirnames, names in os.walk(out):
+            dirnames[:] = [d for d in dirnames if d not in ("checkpoints", "policy")]
+            for n in names:
+                if n.endswith((".json", ".jsonl")):
+                    p = os.path.join(dirpath, n)
+                    t.add(p, arcname=os.path.relpath(p, out))
+    files.append("runs_json.tgz")
+    return files
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=["pendulum", "maze"], choices=ENVS)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--out", default="runs/repro")
+    p.add_argument("--srl-steps", type=int, default=0, help="XSRL/RAE step budget (0: early stopping only)")
+    p.add_argument("--sac-steps", type=int, default=0, help="SAC env steps per transfer run (0: the env's default)")
+    p.add_argument("--fig6-steps", type=int, default=40960)
+    p.add_argument("--no-figure6", action="store_true")
+    p.add_argument("--time-limit", type=float, default=0, help="seconds for this round (0: no limit)")
+    p.add_argument("--min-job-s", type=float, default=60, help="do not start a job with less time than this left")
+    p.add_argument("--quick", action="store_true", help="every CLI's quick preset (CPU smoke run)")
+    p.add_argument("--pack", default=None, help="copy the small results here (at most 8 files)")
+    args = p.parse_args(argv)
+    clock = Clock(args.time_limit)
+    os.makedirs(args.out, exist_ok=True)
+    log: list[dict] = []
+    for env in args.envs:
+        for name, cmd, done in jobs_for(env, args.seeds, args):
+            run_job(name, cmd, done, clock, log, args.min_job_s, mark=name.endswith("figure6"))
+    report = os.path.join(args.out, "report")
+    if clock.left() > 20:
+        subprocess.run([sys.executable, os.path.join(HERE, "table4.py"), "--runs", os.path.join(args.out, "transfer"),
+                        "--srl", os.path.join(args.out, "srl"), "--out", report], cwd=ROOT, check=False,
+                       env=dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [ROOT, HERE,
+                                                                                     os.environ.get("PYTHONPATH")]))))
+    with open(os.path.join(args.out, "reproduce_log.json"), "a") as f:
+        f.write(json.dumps({"time": time.strftime("%Y-%m-%d %H:%M:%S"), "args": vars(args), "jobs": log}) + "\n")
+    if args.pack:
+        print("[reproduce] packed:", pack(args.out, report, args.pack))
+    left = [j for j in log if j["status"] != "done" and j["status"] != "ran"]
+    print(f"[reproduce] {len(log) - len(left)}/{len(log)} jobs finished; left: {[j['job'] for j in left]}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

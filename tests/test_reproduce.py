@@ -1,0 +1,80 @@
+"""scripts/reproduce.py: the job list per env, skip-when-done, cut-on-time-limit, and the packed results."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tarfile
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts"))
+
+import reproduce  # noqa: E402
+
+
+def _args(tmp_path, **kw):
+    a = dict(out=str(tmp_path / "repro"), quick=True, srl_steps=0, sac_steps=0, fig6_steps=512, no_figure6=False)
+    a.update(kw)
+    return argparse.Namespace(**a)
+
+
+def test_jobs_order_and_dependencies(tmp_path):
+    jobs = reproduce.jobs_for("pendulum", [0, 1], _args(tmp_path, srl_steps=4096, sac_steps=1000))
+    names = [j[0] for j in jobs]
+    # the ground-truth policies come first (RAE-explor's expert), then XSRL, RAE(-explor), then the other transfers
+    assert names[:2] == ["pendulum/transfer/ground_truth_s0", "pendulum/transfer/ground_truth_s1"]
+    assert names.index("pendulum/xsrl_s0") < names.index("pendulum/transfer/xsrl_s0")
+    assert names.index("pendulum/rae_explor_s1") < names.index("pendulum/transfer/rae_explor_s1")
+    cmd = dict((j[0], j[1]) for j in jobs)
+    explor = cmd["pendulum/rae_explor_s1"]
+    assert "rae.explor=true" in explor
+    assert any(c.startswith("rae.explor_policy=") and c.endswith("ground_truth_s0") for c in explor)
+    assert "max_steps=4096" in cmd["pendulum/xsrl_s0"] and "preset=quick" in cmd["pendulum/xsrl_s0"]
+    assert "sac.num_timesteps=1000" in cmd["pendulum/transfer/position_s0"]
+    t = cmd["pendulum/transfer/rae_explor_s0"]
+    assert "repr=rae" in t and any(c.endswith(os.path.join("srl", "pendulum_rae_explor_s0")) for c in t)
+    # every pendulum representation of Table 4 is there, the maze has no 'position' but has Figure 6
+    assert {n.split("/")[-1] for n in names if "/transfer/" in n} >= {
+        f"{r}_s0" for r in reproduce.TRANSFER_REPRS["pendulum"]}
+    maze = [j[0] for j in reproduce.jobs_for("maze", [0], _args(tmp_path))]
+    assert "maze/figure6" in maze and "maze/transfer/position_s0" not in maze
+    explor_maze = dict((j[0], j[1]) for j in reproduce.jobs_for("maze", [0], _args(tmp_path)))["maze/rae_explor_s0"]
+    assert not any(c.startswith("rae.explor_policy=") for c in explor_maze)  # maze: random resets, no expert
+
+
+def test_run_job_skips_done_and_cuts_on_time(tmp_path):
+    log = []
+    done = tmp_path / "result.json"
+    ok = [sys.executable, "-c", f"open({str(done)!r}, 'w').write('{{}}')"]
+    assert reproduce.run_job("a", ok, str(done), reproduce.Clock(0), log, 0) == "ran"
+    assert reproduce.run_job("a", ok, str(done), reproduce.Clock(0), log, 0) == "done"  # not run again
+    slow = [sys.executable, "-c", "import time; time.sleep(60)"]
+    t = time.monotonic()
+    assert reproduce.run_job("b", slow, str(tmp_path / "never"), reproduce.Clock(2), log, 0) == "cut"
+    assert time.monotonic() - t < 30
+    assert reproduce.run_job("c", slow, str(tmp_path / "never"), reproduce.Clock(5), log, 60) == "skipped"
+    fail = [sys.executable, "-c", "raise SystemExit(3)"]
+    assert reproduce.run_job("d", fail, str(tmp_path / "never"), reproduce.Clock(0), log, 0) == "failed"
+    marker = tmp_path / "marker"
+    assert reproduce.run_job("e", [sys.executable, "-c", "pass"], str(marker), reproduce.Clock(0), log, 0,
+                             mark=True) == "ran" and marker.exists()
+    assert [x["status"] for x in log] == ["ran", "done", "cut", "skipped", "failed", "ran"]
+
+
+def test_pack_is_small_and_leaves_checkpoints(tmp_path):
+    out = tmp_path / "repro"
+    run = out / "srl" / "pendulum_xsrl_s0"
+    (run / "checkpoints" / "3").mkdir(parents=True)
+    (run / "checkpoints" / "3" / "big.json").write_text("{}")
+    (run / "summary.json").write_text(json.dumps({"steps": 1}))
+    (run / "metrics.jsonl").write_text("{}\n")
+    report = out / "report"
+    report.mkdir()
+    (report / "table4.md").write_text("| x |")
+    files = reproduce.pack(str(out), str(report), str(tmp_path / "pack"))
+    assert len(files) <= 8 and "table4.md" in files
+    with tarfile.open(tmp_path / "pack" / "runs_json.tgz") as t:
+        names = t.getnames()
+    assert "srl/pendulum_xsrl_s0/summary.json" in names and not any("checkpoints" in n for n in names)
