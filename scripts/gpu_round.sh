@@ -31,7 +31,7 @@ python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mu
 
 case "$stage" in
 1)
-  run python3 scripts/floors.py --envs maze pendulum cheetah --batch 32 --ceilings --json "$OUT/floors_gpu.json"
+  run python3 scripts/floors.py --envs maze cheetah --batch 32 --ceilings --json "$OUT/floors_gpu.json"
   run python3 scripts/bench_train.py --envs maze --batch 32 256 1024 4096 --steps 128 --json "$OUT/train_maze.json"
   run python3 scripts/bench_train.py --envs pendulum cheetah --batch 32 1024 --steps 128 --json "$OUT/train_pc.json"
   ;;
