@@ -71,6 +71,14 @@ class EnvConfig:
         return self.srl_horizon if self.mode == "srl" else self.task_horizon
 
 
+def resize_planes(planes: jax.Array, size: int) -> jax.Array:
+    """uint8[3, R, R] channel planes -> uint8[3, size, size], as cv2.INTER_CUBIC on the interleaved image (each plane
+    is a one-channel image; IPP treats 1 and 3 channels alike). Planes in, planes out: no interleaving pass."""
+    if planes.shape[-1] == size:
+        return planes
+    return resize_cubic_uint8(planes[..., None], (size, size))[..., 0]
+
+
 def asset_path(name: str) -> str:
     return os.path.join(os.path.dirname(__file__), "assets", name)
 
@@ -185,12 +193,7 @@ class PixelEnv(Env):
         size = self.config.image_size
         if not self.config.pixels:
             return jnp.zeros((3, size, size), jnp.uint8)
-        rgb, _ = self.render_full(data)
-        if size != self.config.render_size:
-            # interleaved [H, W, 3] into the resize: 14 ms per cheetah decision at B=1 on CPU, against 21 ms for
-            # resizing the channel planes (equal at B=32)
-            rgb = resize_cubic_uint8(rgb, (size, size))
-        return rgb.transpose(2, 0, 1)
+        return resize_planes(self.render_full(data, channels_first=True)[0], size)
 
     @staticmethod
     def _stack(frames: jax.Array) -> jax.Array:

@@ -27,8 +27,7 @@ from brax.envs.base import State
 from flax import struct
 
 from envs_mjx import render as rnd
-from envs_mjx.base import EnvConfig, PixelEnv, asset_path
-from envs_mjx.resize import resize_cubic_uint8
+from envs_mjx.base import EnvConfig, PixelEnv, asset_path, resize_planes
 
 UNIT = 1.50
 WALL_LIMIT = 0.45  # collision margin 0.25 + robot diameter / 2 (spec 1.2)
@@ -193,10 +192,7 @@ class Maze(PixelEnv):
         size = self.config.image_size
         if not self.config.pixels:
             return jnp.zeros((3, size, size), jnp.uint8)
-        rgb, _ = self.render_full(ps)
-        if size != self.config.render_size:
-            rgb = resize_cubic_uint8(rgb, (size, size))
-        return rgb.transpose(2, 0, 1)
+        return resize_planes(self.render_full(ps, channels_first=True)[0], size)
 
     # ------------------------------------------------------------------------------------------------------ states
     def init_maze_state(self, key: jax.Array, wall_rgb: jax.Array | None = None) -> MazeState:

@@ -147,6 +147,34 @@ def _horizontal(img: jax.Array, idx: np.ndarray, coef: np.ndarray) -> jax.Array:
     return taps[..., 0, :] + taps[..., 1, :] + taps[..., 2, :] + taps[..., 3, :]
 
 
+@functools.cache
+def _tap_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """The width pass as a matrix float32[n_in, n_out]: column d holds output d's four weights (x 2048) at its taps
+    (clamped border taps add up on the same row)."""
+    idx, icoef = cubic_table(n_in, n_out)
+    m = np.zeros((n_in, n_out), np.float32)
+    np.add.at(m, (idx, np.broadcast_to(np.arange(n_out)[:, None], idx.shape)), icoef.astype(np.float32))
+    m.flags.writeable = False
+    return m
+
+
+def _horizontal_dot(img: jax.Array, n_out: int) -> jax.Array:
+    """The width pass as one float32 matmul: uint8[..., H, W, C] -> int32[..., H, W_out, C], equal to
+    :func:`_horizontal`. Exact: every product and partial sum is an integer below 255 * 2**12 < 2**24, so no
+    float32 rounding happens in any summation order (``Precision.HIGHEST``: no TF32 on GPUs).
+
+    Why: on XLA:CPU the gather of :func:`_horizontal` fuses with whatever produced the image (the renderer's
+    shading), recomputing it per tap in a strided loop (10x slower than rendering alone); a dot is never fused with
+    its producer, so the image is materialised once."""
+    m = _tap_matrix(img.shape[-2], n_out)
+    x = jnp.swapaxes(img, -1, -2).astype(jnp.float32)  # [..., H, C, W] (free for C = 1)
+    s = jnp.matmul(x, m, precision=lax.Precision.HIGHEST)  # [..., H, C, W_out]
+    return jnp.swapaxes(s.astype(jnp.int32), -1, -2)
+
+
+HORIZONTAL_METHODS = ("auto", "dot", "gather")
+
+
 def _vertical_native(prods: list[jax.Array], mask: np.ndarray) -> jax.Array:
     """OpenCV's own vertical sum: float32 SIMD body, integer scalar tail -> int32."""
     out = None
@@ -172,7 +200,8 @@ def _vertical(rows: jax.Array, idx: np.ndarray, coef: np.ndarray, ipp: bool) -> 
     return jnp.clip(out, 0, 255).astype(jnp.uint8)
 
 
-def resize_cubic_uint8(img: jax.Array, out_hw: tuple[int, int], *, ipp: bool = True) -> jax.Array:
+def resize_cubic_uint8(img: jax.Array, out_hw: tuple[int, int], *, ipp: bool = True,
+                       horizontal: str = "auto") -> jax.Array:
     """Bit-exact ``cv2.resize(img, (W_out, H_out), interpolation=cv2.INTER_CUBIC)``.
 
     Args:
@@ -182,6 +211,10 @@ def resize_cubic_uint8(img: jax.Array, out_hw: tuple[int, int], *, ipp: bool = T
             {1, 3, 4} this needs every fractional offset to be a multiple of 1/4
             (e.g. 96 -> 64) and raises ValueError otherwise. False matches OpenCV's
             own code (``cv2.ipp.setUseIPP(False)``) for any sizes.
+        horizontal: how the width pass is computed, same result either way: 'dot' (one
+            exact float32 matmul with the tap matrix), 'gather' (four indexed reads), or
+            'auto' ('dot' on XLA:CPU, where the gather fuses with the image's producer
+            and recomputes it per tap; 'gather' on other backends).
 
     Returns:
         uint8[..., H_out, W_out, C]. Works under ``jax.jit`` and ``jax.vmap``.
@@ -201,6 +234,13 @@ def resize_cubic_uint8(img: jax.Array, out_hw: tuple[int, int], *, ipp: bool = T
             f"ipp=True is bit-exact only for quarter-pixel ratios, not "
             f"{(h_in, w_in)} -> {(h_out, w_out)}; pass ipp=False for OpenCV's native path"
         )
-    idx_x, coef_x = cubic_table(w_in, w_out)
+    if horizontal not in HORIZONTAL_METHODS:
+        raise ValueError(f"unknown horizontal method {horizontal!r}; valid: {list(HORIZONTAL_METHODS)}")
+    if horizontal == "auto":
+        horizontal = "dot" if jax.default_backend() == "cpu" else "gather"
     idx_y, coef_y = cubic_table(h_in, h_out)
-    return _vertical(_horizontal(img, idx_x, coef_x), idx_y, coef_y, use_ipp)
+    if horizontal == "dot":
+        rows = _horizontal_dot(img, w_out)
+    else:
+        rows = _horizontal(img, *cubic_table(w_in, w_out))
+    return _vertical(rows, idx_y, coef_y, use_ipp)

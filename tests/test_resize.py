@@ -34,16 +34,18 @@ def _cv2_resize(imgs: np.ndarray, out_hw: tuple[int, int], ipp: bool) -> np.ndar
     return np.stack(outs).reshape(len(imgs), h, w, imgs.shape[-1])
 
 
-def _jax_resize(imgs: np.ndarray, out_hw: tuple[int, int], ipp: bool) -> np.ndarray:
+def _jax_resize(imgs: np.ndarray, out_hw: tuple[int, int], ipp: bool, horizontal: str = "auto") -> np.ndarray:
     """Jitted resize_cubic_uint8 on a batch."""
-    return np.asarray(jax.jit(lambda x: resize_cubic_uint8(x, out_hw, ipp=ipp))(imgs))
+    return np.asarray(jax.jit(lambda x: resize_cubic_uint8(x, out_hw, ipp=ipp, horizontal=horizontal))(imgs))
 
 
 def _assert_matches_cv2(imgs: np.ndarray, out_hw: tuple[int, int], ipp: bool) -> None:
-    """Exact equality with cv2, reporting the first mismatching pixels."""
-    ours, ref = _jax_resize(imgs, out_hw, ipp), _cv2_resize(imgs, out_hw, ipp)
-    bad = np.argwhere(ours != ref)
-    assert bad.size == 0, f"{len(bad)} mismatches, first at {bad[:5].tolist()}"
+    """Exact equality with cv2 for both width-pass methods, reporting the first mismatching pixels."""
+    ref = _cv2_resize(imgs, out_hw, ipp)
+    for horizontal in ("dot", "gather"):
+        ours = _jax_resize(imgs, out_hw, ipp, horizontal)
+        bad = np.argwhere(ours != ref)
+        assert bad.size == 0, f"{horizontal}: {len(bad)} mismatches, first at {bad[:5].tolist()}"
 
 
 def _random(seed: int, shape: tuple[int, ...]) -> np.ndarray:
@@ -170,3 +172,20 @@ def test_identity_and_input_checks() -> None:
         resize_cubic_uint8(img.astype(np.float32), (64, 64))
     with pytest.raises(ValueError):
         resize_cubic_uint8(img[..., 0], (64, 64))
+    with pytest.raises(ValueError, match="horizontal"):
+        resize_cubic_uint8(img, (64, 64), horizontal="fft")
+
+
+def test_dot_width_pass_is_exact_at_the_extremes() -> None:
+    """The matmul width pass equals the gather one on images that maximise the partial sums (0/255 patterns
+    aligned with the positive and negative lobes of every ratio tested)."""
+    for n_in, n_out in ((96, 64), (32, 64), (37, 71), (200, 7)):
+        idx, icoef = cubic_table(n_in, n_out)
+        pos = np.zeros((n_out, n_in), np.uint8)
+        for d in range(n_out):
+            pos[d, idx[d][icoef[d] > 0]] = 255
+        imgs = np.stack([pos[:, None, :, None].repeat(3, -1), (255 - pos)[:, None, :, None].repeat(3, -1)])
+        imgs = imgs.reshape(-1, 1, n_in, 3)
+        a = _jax_resize(imgs, (1, n_out), ipp=False, horizontal="dot")
+        b = _jax_resize(imgs, (1, n_out), ipp=False, horizontal="gather")
+        np.testing.assert_array_equal(a, b)

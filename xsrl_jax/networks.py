@@ -124,9 +124,58 @@ def resolve_impl(impl: str, layer: str = "") -> str:
 # ----------------------------------------------------------------------------------------------------------------
 
 
+def _dilate(n: int, d: int) -> int:
+    return 0 if n == 0 else 1 + d * (n - 1)
+
+
+def _conv_raw(x, k, strides, padding, lhs_dilation=(1, 1), rhs_dilation=(1, 1)):
+    return lax.conv_general_dilated(x, k, strides, padding, lhs_dilation=lhs_dilation, rhs_dilation=rhs_dilation,
+                                    dimension_numbers=_DN)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
+def conv(x: jax.Array, kernel: jax.Array, strides: tuple, padding: tuple, lhs_dilation: tuple = (1, 1)) -> jax.Array:
+    """``lax.conv_general_dilated`` in NHWC / HWIO / NHWC, whose backward convolutions are NHWC / HWIO / NHWC too.
+
+    JAX's own transpose rules emit the gradient convolutions with permuted dimension labels (``b01f_01oi`` for the
+    input gradient, ``f01b_i01o->01bf`` for the kernel gradient) and leave it to XLA to canonicalise them. XLA:CPU's
+    ``convolution-canonicalization`` pass only visits the entry computation, so inside a ``lax.scan`` (a training
+    epoch) those convolutions stay non-canonical and run in XLA's naive loop emitter: the (phi, omega) Adam step
+    takes 7.9 s per step in a scan against 0.21 s jitted alone (B=32, 2-core CPU). Here the transposes are explicit,
+    so every convolution reaches the fast (Eigen / YNNPACK) path wherever it is. Same values as JAX's rules."""
+    return _conv_raw(x, kernel, strides, padding, lhs_dilation)
+
+
+def _conv_fwd(x, kernel, strides, padding, lhs_dilation):
+    return _conv_raw(x, kernel, strides, padding, lhs_dilation), (x, kernel)
+
+
+def _conv_bwd(strides, padding, lhs_dilation, res, g):
+    x, kernel = res
+    kh_kw = kernel.shape[:2]
+    in_sp, out_sp = x.shape[1:3], g.shape[1:3]
+    # input gradient (JAX's _conv_general_vjp_lhs_padding, rhs_dilation 1): flipped kernel with in/out swapped
+    pad_lhs = []
+    for n, k, s, o, (lo, _), ld in zip(in_sp, kh_kw, strides, out_sp, padding, lhs_dilation):
+        before = k - lo - 1
+        pad_lhs.append((before, _dilate(n, ld) + k - 1 - _dilate(o, s) - before))
+    k_t = jnp.flip(kernel, (0, 1)).swapaxes(2, 3)
+    dx = _conv_raw(g, k_t, lhs_dilation, pad_lhs, lhs_dilation=strides)
+    # kernel gradient (_conv_general_vjp_rhs_padding): batch and feature swapped on x, g as the kernel
+    pad_rhs = []
+    for n, k, s, o, (lo, _), ld in zip(in_sp, kh_kw, strides, out_sp, padding, lhs_dilation):
+        pad_rhs.append((lo, _dilate(o, s) - _dilate(n, ld) + k - lo - 1))
+    dk = _conv_raw(x.transpose(3, 1, 2, 0), g.transpose(1, 2, 0, 3), (1, 1), pad_rhs, lhs_dilation=lhs_dilation,
+                   rhs_dilation=strides)  # [in, kh, kw, out]
+    return dx, dk.transpose(1, 2, 0, 3)
+
+
+conv.defvjp(_conv_fwd, _conv_bwd)
+
+
 def conv_s2_lax(x: jax.Array, kernel: jax.Array) -> jax.Array:
     """PyTorch Conv2d(k=5, stride=2, padding=2), no bias. x NHWC, kernel (5, 5, in, out)."""
-    return lax.conv_general_dilated(x, kernel, (2, 2), ((2, 2), (2, 2)), dimension_numbers=_DN)
+    return conv(x, kernel, (2, 2), ((2, 2), (2, 2)))
 
 
 def conv_s2_im2col(x: jax.Array, kernel: jax.Array) -> jax.Array:
@@ -147,7 +196,7 @@ def conv_s2_im2col(x: jax.Array, kernel: jax.Array) -> jax.Array:
 
 def conv_gap_lax(x: jax.Array, kernel: jax.Array) -> jax.Array:
     """Conv2d(k=5, stride=1, padding=2) followed by the mean over H, W; no bias. -> (B, out)."""
-    y = lax.conv_general_dilated(x, kernel, (1, 1), ((2, 2), (2, 2)), dimension_numbers=_DN)
+    y = conv(x, kernel, (1, 1), ((2, 2), (2, 2)))
     return jnp.mean(y, axis=(1, 2))
 
 
@@ -195,7 +244,9 @@ CONVT_PADDING = ((2, 3), (2, 3))
 
 def conv_transpose_lax(x: jax.Array, kernel: jax.Array) -> jax.Array:
     """PyTorch ConvTranspose2d(k=5, s=2, p=2, output_padding=1), no bias. kernel (5, 5, out, in). H -> 2H."""
-    return lax.conv_transpose(x, kernel, (2, 2), CONVT_PADDING, dimension_numbers=_DN, transpose_kernel=True)
+    # lax.conv_transpose(x, kernel, (2, 2), CONVT_PADDING, transpose_kernel=True): the flipped kernel with in/out
+    # swapped on the 2-dilated input
+    return conv(x, jnp.flip(kernel, (0, 1)).swapaxes(2, 3), (1, 1), CONVT_PADDING, (2, 2))
 
 
 # Sub-pixel form: output row 2m + r receives input rows m + d, d in {-1, 0, 1}, through PyTorch tap
@@ -226,7 +277,7 @@ def conv_transpose_subpixel(x: jax.Array, kernel: jax.Array) -> jax.Array:
     (The stride-1 conv has no dilated input or kernel, in the forward or the backward pass.)"""
     c, co = x.shape[-1], kernel.shape[2]
     w = conv_transpose_subpixel_weight(kernel).reshape(3, 3, c, 4 * co)
-    y = lax.conv_general_dilated(x, w, (1, 1), ((1, 1), (1, 1)), dimension_numbers=_DN)
+    y = conv(x, w, (1, 1), ((1, 1), (1, 1)))
     return _depth_to_space2(y, co)
 
 
