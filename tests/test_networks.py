@@ -450,3 +450,59 @@ def test_sample_action_distribution():
     a_sat, lp_sat = N.sample_action(jnp.zeros((1000, 2)), jnp.full((1000, 2), 2.0), jax.random.PRNGKey(1))
     assert np.all(np.abs(np.asarray(a_sat)) <= 1) and np.all(np.isfinite(np.asarray(lp_sat)))
     np.testing.assert_allclose(np.asarray(N.deterministic_action(mu[:1])), np.tanh([[0.3, -1.0]]), rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("xs", "ks", "strides", "padding", "lhs_dilation"),
+    [
+        ((2, 16, 16, 3), (5, 5, 3, 4), (2, 2), ((2, 2), (2, 2)), (1, 1)),  # alpha's stride-2 convs
+        ((2, 7, 9, 3), (5, 5, 3, 4), (2, 2), ((2, 2), (2, 2)), (1, 1)),  # odd sizes
+        ((2, 8, 8, 3), (5, 5, 3, 4), (1, 1), ((2, 2), (2, 2)), (1, 1)),  # conv5 before the pool
+        ((2, 4, 4, 6), (5, 5, 6, 3), (1, 1), ((2, 3), (2, 3)), (2, 2)),  # omega's transposed convs
+        ((2, 5, 4, 6), (3, 3, 6, 8), (1, 1), ((1, 1), (1, 1)), (1, 1)),  # the sub-pixel 3x3
+        ((1, 9, 9, 2), (3, 3, 2, 2), (3, 2), ((0, 2), (1, 0)), (1, 2)),  # mixed strides, dilation, padding
+    ],
+)
+def test_conv_vjp_equals_lax(xs, ks, strides, padding, lhs_dilation):
+    """N.conv's hand-written backward (canonical NHWC/HWIO convs) gives JAX's own gradients."""
+    x = jax.random.normal(jax.random.PRNGKey(0), xs)
+    k = jax.random.normal(jax.random.PRNGKey(1), ks)
+
+    def ref(x, k):
+        return lax.conv_general_dilated(x, k, strides, padding, lhs_dilation=lhs_dilation,
+                                        dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+    y0, vjp0 = jax.vjp(ref, x, k)
+    y1, vjp1 = jax.vjp(lambda x, k: N.conv(x, k, strides, padding, lhs_dilation), x, k)
+    g = jax.random.normal(jax.random.PRNGKey(2), y0.shape)
+    np.testing.assert_allclose(y1, y0, rtol=1e-5, atol=1e-5)
+    for a, b in zip(vjp1(g), vjp0(g)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_gradient_convs_are_canonical_inside_a_scan():
+    """Inside lax.scan (a training epoch) every convolution of the (phi, omega) gradient reaches XLA in the
+    NHWC/HWIO layout its fast CPU path needs (XLA:CPU canonicalises only the entry computation's convs; the
+    permuted labels of JAX's transpose rules ran 30x slower there). Not for impl="lax": where a 5x5 kernel is larger
+    than its 4x4 input XLA's simplifier swaps the operands back into a non-canonical conv (that impl is not used on
+    CPU for those layers)."""
+    import re
+
+    for impl in ("auto", "fast"):
+        alpha = N.Alpha(out=8, impl=impl)
+        omega = N.Omega(out_channels=3, impl=impl)
+        x = jnp.zeros((2, 64, 64, 3))
+        pa = alpha.init(jax.random.PRNGKey(0), x)
+        po = omega.init(jax.random.PRNGKey(1), jnp.zeros((2, 8)))
+
+        def loss(p, x):
+            z = alpha.apply(p[0], x)
+            return jnp.sum(omega.apply(p[1], z) ** 2)
+
+        def body(p, _):
+            g = jax.grad(loss)(p, x)
+            return jax.tree.map(lambda a, b: a - 1e-3 * b, p, g), None
+
+        hlo = jax.jit(lambda p: jax.lax.scan(body, p, None, length=2)[0]).lower((pa, po)).compile().as_text()
+        labels = set(re.findall(r"dim_labels=([a-z0-9_>-]+)", hlo))
+        assert labels and labels <= {"b01f_01io->b01f"}, (impl, labels)
