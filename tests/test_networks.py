@@ -464,7 +464,7 @@ def test_sample_action_distribution():
     ],
 )
 def test_conv_vjp_equals_lax(xs, ks, strides, padding, lhs_dilation):
-    """N.conv's hand-written backward (canonical NHWC/HWIO convs) gives JAX's own gradients."""
+    """The hand-written backward (canonical NHWC/HWIO convs; N.conv's CPU path) gives JAX's own gradients."""
     x = jax.random.normal(jax.random.PRNGKey(0), xs)
     k = jax.random.normal(jax.random.PRNGKey(1), ks)
 
@@ -473,7 +473,7 @@ def test_conv_vjp_equals_lax(xs, ks, strides, padding, lhs_dilation):
                                         dimension_numbers=("NHWC", "HWIO", "NHWC"))
 
     y0, vjp0 = jax.vjp(ref, x, k)
-    y1, vjp1 = jax.vjp(lambda x, k: N.conv(x, k, strides, padding, lhs_dilation), x, k)
+    y1, vjp1 = jax.vjp(lambda x, k: N.conv_canonical_vjp(x, k, strides, padding, lhs_dilation), x, k)
     g = jax.random.normal(jax.random.PRNGKey(2), y0.shape)
     np.testing.assert_allclose(y1, y0, rtol=1e-5, atol=1e-5)
     for a, b in zip(vjp1(g), vjp0(g)):

@@ -133,8 +133,17 @@ def _conv_raw(x, k, strides, padding, lhs_dilation=(1, 1), rhs_dilation=(1, 1)):
                                     dimension_numbers=_DN)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
 def conv(x: jax.Array, kernel: jax.Array, strides: tuple, padding: tuple, lhs_dilation: tuple = (1, 1)) -> jax.Array:
+    """``lax.conv_general_dilated`` in NHWC / HWIO / NHWC; on CPU through :func:`conv_canonical_vjp` (same values and
+    gradients), elsewhere JAX's own rules (GPU compilers canonicalise convolutions in every computation)."""
+    if jax.default_backend() == "cpu":
+        return conv_canonical_vjp(x, kernel, tuple(strides), tuple(map(tuple, padding)), tuple(lhs_dilation))
+    return _conv_raw(x, kernel, strides, padding, lhs_dilation)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
+def conv_canonical_vjp(x: jax.Array, kernel: jax.Array, strides: tuple, padding: tuple,
+                       lhs_dilation: tuple = (1, 1)) -> jax.Array:
     """``lax.conv_general_dilated`` in NHWC / HWIO / NHWC, whose backward convolutions are NHWC / HWIO / NHWC too.
 
     JAX's own transpose rules emit the gradient convolutions with permuted dimension labels (``b01f_01oi`` for the
@@ -170,7 +179,7 @@ def _conv_bwd(strides, padding, lhs_dilation, res, g):
     return dx, dk.transpose(1, 2, 0, 3)
 
 
-conv.defvjp(_conv_fwd, _conv_bwd)
+conv_canonical_vjp.defvjp(_conv_fwd, _conv_bwd)
 
 
 def conv_s2_lax(x: jax.Array, kernel: jax.Array) -> jax.Array:
