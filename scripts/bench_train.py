@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import time
 
 import jax
 
@@ -54,14 +55,26 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
             return st, loss
         return jax.lax.scan(body, st, None, length=steps)
 
-    t_train = timed(train, carry, repeats=repeats)
+    first = {}
+
+    def first_call(tag, fn, *args):  # compile + one call: on GPUs the maze's compile dominates a short run
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        first[f"{tag}_first_call_s"] = time.perf_counter() - t
+        print(f"  [{name} B={batch}] {tag}: first call (compile + run) {first[f'{tag}_first_call_s']:.1f} s",
+              flush=True)
+
+    first_call("env", env_only, carry.env_state, actions)
     t_env = timed(env_only, carry.env_state, actions, repeats=repeats)
+    first_call("nets", nets_only, carry.xsrl)
     t_nets = timed(nets_only, carry.xsrl, repeats=repeats)
+    first_call("train", train, carry)
+    t_train = timed(train, carry, repeats=repeats)
     return {"train_steps_per_s": steps / t_train, "train_agent_steps_per_s": batch * steps / t_train,
             "env_steps_per_s": steps / t_env, "nets_steps_per_s": steps / t_nets,
             "train_ms": 1e3 * t_train / steps, "env_ms": 1e3 * t_env / steps, "nets_ms": 1e3 * t_nets / steps,
             "pi_sampling": cfg.pi_sampling, "pi_update": cfg.pi_update,
-            "impl": networks.resolve_impl(impl)}
+            "impl": networks.resolve_impl(impl), **first}
 
 
 def main() -> None:

@@ -118,9 +118,15 @@ def main() -> None:
     dev = jax.devices()[0]
     report = {"meta": {"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
                        "python": platform.python_version()}, "envs": {}}
+    def write():  # after every part: a run cut by a time limit keeps what it measured
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(report, f, indent=1)
+
     if args.ceilings:
         report["ceilings"] = ceilings()
-        print(json.dumps(report["ceilings"]))
+        print(json.dumps(report["ceilings"]), flush=True)
+        write()
     for name in args.envs:
         r = counts(name, args.batch)
         report["envs"][name] = r
@@ -134,9 +140,7 @@ def main() -> None:
                   for k, v in r["total"].items()}
             r["floor_s_at_B"] = fl
             print(name, "floor (s) at B:", json.dumps({k: f"{v * 1e3:.3f} ms" for k, v in fl.items()}))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=1)
+        write()
 
 
 if __name__ == "__main__":

@@ -31,9 +31,11 @@ python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mu
 
 case "$stage" in
 1)
-  run python3 scripts/floors.py --envs maze cheetah --batch 32 --ceilings --json "$OUT/floors_gpu.json"
-  run python3 scripts/bench_train.py --envs maze --batch 32 256 1024 4096 --steps 128 --json "$OUT/train_maze.json"
+  # cheapest compiles first: on an H200 (2026-12-15) floors.py's per-env compiles and the maze's training step each
+  # took longer than 200-440 s to compile, where the pendulum's took seconds
   run python3 scripts/bench_train.py --envs pendulum cheetah --batch 32 1024 --steps 128 --json "$OUT/train_pc.json"
+  CAP=240 run python3 scripts/bench_train.py --envs maze --batch 32 1024 4096 --steps 128 --json "$OUT/train_maze.json"
+  run python3 scripts/floors.py --envs pendulum maze --batch 32 --ceilings --json "$OUT/floors_gpu.json"
   ;;
 2)
   cp .wpb/p1 /tmp/wparts/
