@@ -31,7 +31,10 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
     venv = envs_mjx.make(name, num_envs=batch, check_actions=False)
     cfg = xsrl.XSRLConfig(num_envs=batch, impl=impl, pi_batch_size=max(128, batch // 2))
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size)
-    carry = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0))
+    t = time.perf_counter()
+    carry = jax.block_until_ready(jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0)))
+    init_s = time.perf_counter() - t
+    print(f"  [{name} B={batch}] init_carry (compile + run) {init_s:.1f} s", flush=True)
     step = xsrl.make_step(venv, cfg, spec)
 
     @jax.jit
@@ -57,24 +60,34 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
 
     first = {}
 
-    def first_call(tag, fn, *args):  # compile + one call: on GPUs the maze's compile dominates a short run
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        first[f"{tag}_first_call_s"] = time.perf_counter() - t
-        print(f"  [{name} B={batch}] {tag}: first call (compile + run) {first[f'{tag}_first_call_s']:.1f} s",
-              flush=True)
+    def first_call(tag, fn, *args):
+        """Lower, compile and run once, each timed (on GPUs the maze's first call took minutes: which part?).
+        Returns the compiled program, which the timed calls use."""
+        print(f"  [{name} B={batch}] {tag}: lowering + compiling ...", flush=True)
+        t0 = time.perf_counter()
+        lowered = fn.lower(*args)
+        t1 = time.perf_counter()
+        compiled = lowered.compile()
+        t2 = time.perf_counter()
+        print(f"  [{name} B={batch}] {tag}: lower {t1 - t0:.1f} s, compile {t2 - t1:.1f} s; first run ...", flush=True)
+        jax.block_until_ready(compiled(*args))
+        t3 = time.perf_counter()
+        first.update({f"{tag}_lower_s": t1 - t0, f"{tag}_compile_s": t2 - t1, f"{tag}_first_run_s": t3 - t2,
+                      f"{tag}_first_call_s": t3 - t0})
+        print(f"  [{name} B={batch}] {tag}: first run {t3 - t2:.1f} s", flush=True)
+        return compiled
 
-    first_call("env", env_only, carry.env_state, actions)
-    t_env = timed(env_only, carry.env_state, actions, repeats=repeats)
-    first_call("nets", nets_only, carry.xsrl)
-    t_nets = timed(nets_only, carry.xsrl, repeats=repeats)
-    first_call("train", train, carry)
-    t_train = timed(train, carry, repeats=repeats)
+    env_c = first_call("env", env_only, carry.env_state, actions)
+    t_env = timed(env_c, carry.env_state, actions, repeats=repeats)
+    nets_c = first_call("nets", nets_only, carry.xsrl)
+    t_nets = timed(nets_c, carry.xsrl, repeats=repeats)
+    train_c = first_call("train", train, carry)
+    t_train = timed(train_c, carry, repeats=repeats)
     return {"train_steps_per_s": steps / t_train, "train_agent_steps_per_s": batch * steps / t_train,
             "env_steps_per_s": steps / t_env, "nets_steps_per_s": steps / t_nets,
             "train_ms": 1e3 * t_train / steps, "env_ms": 1e3 * t_env / steps, "nets_ms": 1e3 * t_nets / steps,
             "pi_sampling": cfg.pi_sampling, "pi_update": cfg.pi_update,
-            "impl": networks.resolve_impl(impl), **first}
+            "impl": networks.resolve_impl(impl), "init_first_call_s": init_s, **first}
 
 
 def main() -> None:
