@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
-import dataclasses
+from envs_mjx import xla_flags
 
-from envs_mjx.base import MODES, EnvConfig, PixelEnv
-from envs_mjx.cheetah import Cheetah
-from envs_mjx.maze import Maze
-from envs_mjx.pendulum import Pendulum
-from envs_mjx.wrappers import VecEnv
+xla_flags.apply()  # before anything starts JAX's backend (hence the late imports below)
+
+import dataclasses  # noqa: E402
+
+from envs_mjx.base import MODES, EnvConfig, PixelEnv  # noqa: E402
+from envs_mjx.cheetah import Cheetah  # noqa: E402
+from envs_mjx.maze import Maze  # noqa: E402
+from envs_mjx.pendulum import Pendulum  # noqa: E402
+from envs_mjx.wrappers import VecEnv  # noqa: E402
 
 _REGISTRY: dict[str, type[PixelEnv]] = {"pendulum": Pendulum, "cheetah": Cheetah, "maze": Maze}
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 
@@ -106,7 +107,7 @@ def main() -> None:
     dev = jax.devices()[0]
     meta = {"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
             "python": platform.python_version(), "steps": args.steps, "impl": args.impl,
-            "matmul_precision": args.matmul_precision or "default"}
+            "matmul_precision": args.matmul_precision or "default", "xla_flags": os.environ.get("XLA_FLAGS", "")}
     print(json.dumps(meta))
     print(f"{'env':9s} {'B':>5s} {'train ms':>9s} {'env ms':>8s} {'nets ms':>8s} {'train/env':>9s} "
           f"{'train steps/s':>13s} {'agent-steps/s':>14s}")

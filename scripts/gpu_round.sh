@@ -4,6 +4,7 @@
 #   call 1: carry [".whl", ".wpa"]  command: bash scripts/gpu_round.sh 1
 #   call 2: carry [".wpb"]          command: bash scripts/gpu_round.sh 2
 #   call 3: carry [".wpc"]          command: bash scripts/gpu_round.sh 3
+#   probe (diagnostics): carry [".whl"]; per-program lower / compile / first-run times of the maze, per-pass HLO dumps
 # .whl: shared/tools/device-wheels.sh (minus orbax, which the image has). .wpa/.wpb/.wpc: three pieces of a tar of
 # warp-lang 1.18.0 without its CPU compiler (warp-clang), examples and tests, warp.so xz-compressed (see BENCHMARKS.md).
 # Every stage writes under $OUT and stops each benchmark before the call's limit (BUDGET seconds, default 540).
@@ -32,20 +33,14 @@ python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mu
 
 case "$stage" in
 1)
-  # cheapest compiles first: on an H200 (2026-12-15) floors.py's per-env compiles and the maze's training step each
-  # took longer than 200-440 s, where the pendulum's took seconds; bench_train now times lower / compile / first run
-  CAP=150 run python3 scripts/bench_train.py --envs pendulum --batch 32 1024 --steps 128 --json "$OUT/train_p.json"
-  CAP=120 run python3 -m xsrl_jax.train env=pendulum max_epochs=2 algo.epoch_steps=512 video_every=0 progress=false \
-    run_dir=/tmp/runs/pendulum_gpu testset_dir=/tmp/runs/testsets
-  CAP=130 run python3 scripts/bench_train.py --envs maze --batch 32 --steps 128 --json "$OUT/train_maze.json"
-  if ! grep -q '"maze"' "$OUT/train_maze.json" 2>/dev/null; then  # not done: is it the autotuner?
-    CAP=100 XLA_FLAGS=--xla_gpu_autotune_level=0 run python3 scripts/bench_train.py --envs maze --batch 32 \
-      --steps 128 --json "$OUT/train_maze_noautotune.json"
-  fi
-  CAP=200 run python3 scripts/bench_train.py --envs cheetah --batch 32 1024 --steps 128 --json "$OUT/train_c.json"
-  run python3 -m xsrl_jax.train env=cheetah max_epochs=2 algo.epoch_steps=512 video_every=0 progress=false \
-    run_dir=/tmp/runs/cheetah_gpu testset_dir=/tmp/runs/testsets
-  (cd /tmp/runs && tar czf "$OUT/runs_gpu.tgz" --exclude='checkpoints' --exclude='*.npz' . ) 2>/dev/null
+  # since 2026-12-16 envs_mjx sets --xla_gpu_experimental_enable_fusion_autotuner=false (envs_mjx/xla_flags.py): with
+  # XLA's fusion autotuner on, the maze's programs took minutes to compile; the cheapest compiles still go first
+  CAP=200 run python3 scripts/bench_train.py --envs maze pendulum --batch 32 1024 --steps 128 --json "$OUT/train_mp.json"
+  CAP=150 run python3 scripts/bench_train.py --envs cheetah --batch 32 1024 --steps 128 --json "$OUT/train_c.json"
+  # the flag's effect on the steady state (its compile-time effect is known): autotuner back on, pendulum only
+  CAP=90 XSRL_KEEP_XLA_FLAGS=1 run python3 scripts/bench_train.py --envs pendulum --batch 32 --steps 128 \
+    --json "$OUT/train_p_autotuner_on.json"
+  run python3 scripts/bench_train.py --envs maze --batch 4096 --steps 128 --json "$OUT/train_m4096.json"
   ;;
 probe)
   # the maze's first GPU call: which program, and which XLA pass? Three processes at once (compiles use the host CPU):

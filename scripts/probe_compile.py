@@ -1,5 +1,5 @@
-"""Where the first call of an env's programs spends its time: lowering, XLA compilation, first run, per program, from the
-smallest to the whole training step, printed as each finishes (so a run cut by a time limit still says which part).
+"""Where the first call of an env's programs spends its time: lowering, XLA compilation, first run, per program, from
+the smallest to the whole training step, printed as each finishes (so a run cut by a time limit still says which part).
 
     python scripts/probe_compile.py --envs maze --batch 32 --json $OUT/probe_maze.json
     XLA_FLAGS=--xla_disable_hlo_passes=constant_folding python scripts/probe_compile.py --envs maze ...
