@@ -31,7 +31,7 @@ def test_apply_respects_opt_out():
 
 def test_import_sets_the_flag_before_the_backend_starts():
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "XSRL_KEEP_XLA_FLAGS")}
-    code = ("import xsrl_jax, os, jax; print(os.environ['XLA_FLAGS']); "
+    code = ("import envs_mjx, os, jax; print(os.environ['XLA_FLAGS']); "
             "print(float(jax.jit(lambda x: x + 1)(1.0)))")  # the backend accepts the flag
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert out.strip().split("\n")[-2:] == [f"{FLAG}=false", "2.0"]  # (MJX may print 'Failed to import warp' first)
