@@ -39,6 +39,7 @@ from flax import struct
 
 import envs_mjx
 from envs_mjx.wrappers import staggered_horizons
+from xsrl_jax import compile_cache
 from xsrl_jax import networks as nw
 from xsrl_jax import xsrl
 from xsrl_jax.checkpoint import Checkpointer
@@ -289,6 +290,7 @@ def run(cfg: dict) -> dict:
 
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    compile_cache.enable(cfg.get("compile_cache"))
     num_envs = int(cfg["num_envs"])
     rcfg = rae_config(cfg["rae"], num_envs)
     env_name = cfg["env"]["name"]

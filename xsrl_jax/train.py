@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
-from xsrl_jax import evaluate, host, parallel, xsrl
+from xsrl_jax import compile_cache, evaluate, host, parallel, xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError
 from xsrl_jax.logging import Progress, RunLogger
 
@@ -115,6 +115,7 @@ def run(cfg: dict) -> dict:
     """Trains from a plain config dict (the resolved Hydra config); returns the summary."""
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):  # Orbax logs every save at INFO
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    compile_cache.enable(cfg.get("compile_cache"))
     num_envs = int(cfg["num_envs"])
     xcfg = algo_config(cfg["algo"], num_envs)  # before any compile: bad keys fail here
     venv = make_env(cfg["env"], num_envs, int(cfg["seed"]))

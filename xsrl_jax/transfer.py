@@ -38,7 +38,7 @@ import numpy as np
 from brax.envs.base import Env, State
 
 import envs_mjx
-from xsrl_jax import brax_compat
+from xsrl_jax import brax_compat, compile_cache
 from xsrl_jax import networks as nw
 from xsrl_jax import xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError
@@ -555,6 +555,7 @@ def run(cfg: dict) -> dict:
 
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    compile_cache.enable(cfg.get("compile_cache"))
     env_cfg = cfg["env"]
     sac = sac_config(cfg["sac"])  # bad keys fail before anything is built
     repr_cfg = dict(cfg["repr"])

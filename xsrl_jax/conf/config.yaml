@@ -6,6 +6,7 @@ defaults:
   - optional preset: null   # preset=quick: a few minutes on 2 CPU cores
 
 seed: 0
+compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)
 num_envs: 32               # agents (the original: 32)
 devices: 1                 # data-parallel over the agents: 1, N (first N devices) or all
 run_dir: runs/${env.name}_${algo.name}_s${seed}

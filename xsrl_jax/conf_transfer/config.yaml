@@ -7,6 +7,7 @@ defaults:
   - optional preset: null   # preset=quick: tiny budgets for a CPU smoke run
 
 seed: 0
+compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)
 run_dir: runs/transfer/${env.name}/${repr.name}${repr.tag}_s${seed}
 overwrite: false           # refuse a run_dir that already holds result.json unless true
 final_episodes: 100        # spec 6.6: the final score over 100 deterministic episodes

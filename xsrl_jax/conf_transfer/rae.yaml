@@ -6,6 +6,7 @@ defaults:
   - optional rae_preset: null   # rae_preset=quick: a few minutes on 2 CPU cores
 
 seed: 0
+compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)
 num_envs: 32               # agents (the original: 32)
 run_dir: runs/${env.name}_${rae_name:${rae.explor}}_s${seed}
 resume: false
