@@ -21,6 +21,14 @@ def test_off_values_and_bad_path(tmp_path):
         compile_cache.enable(str(blocker / "cache"))
 
 
+def test_unwritable_default_only_warns(tmp_path, monkeypatch):
+    blocker = tmp_path / "home_is_a_file"
+    blocker.write_text("x")
+    monkeypatch.setattr(compile_cache, "DEFAULT_DIR", str(blocker / "cache"))
+    with pytest.warns(UserWarning, match="running without it"):
+        assert compile_cache.enable(str(blocker / "cache")) is None
+
+
 @pytest.mark.parametrize("config_module, name", [("xsrl_jax.conf", "config"), ("xsrl_jax.conf_transfer", "config"),
                                                  ("xsrl_jax.conf_transfer", "rae")])
 def test_every_cli_has_the_key(config_module, name, monkeypatch):

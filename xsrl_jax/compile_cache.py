@@ -9,6 +9,7 @@ misses. The default directory is ``$JAX_COMPILATION_CACHE_DIR`` if set, else ``~
 from __future__ import annotations
 
 import os
+import warnings
 
 import jax
 
@@ -19,6 +20,7 @@ def enable(path: str | None, min_compile_time_s: float = 1.0) -> str | None:
     """Points JAX's persistent cache at ``path`` (created if missing) for programs that took at least
     ``min_compile_time_s`` to compile; returns the absolute directory, or None when ``path`` is empty / None.
 
+    A ``path`` that cannot be created is an error, except the default directory, which only warns.
     Takes effect only if the process has not compiled anything yet (JAX reads the setting at its first compile)."""
     if path is None or str(path).strip().lower() in ("", "none", "null", "false", "off"):
         return None
@@ -26,6 +28,9 @@ def enable(path: str | None, min_compile_time_s: float = 1.0) -> str | None:
     try:
         os.makedirs(path, exist_ok=True)
     except OSError as e:
+        if path == os.path.abspath(os.path.expanduser(DEFAULT_DIR)):  # the default (e.g. a read-only home): go on
+            warnings.warn(f"compilation cache directory {path} cannot be created ({e}); running without it")
+            return None
         raise ValueError(f"compile_cache={path!r} cannot be created ({e}); pass compile_cache=null to run without "
                          f"the persistent compilation cache") from e
     jax.config.update("jax_compilation_cache_dir", path)
