@@ -22,6 +22,7 @@ import time
 import jax
 
 import envs_mjx
+import benchutil
 from benchutil import timed
 from xsrl_jax import networks, xsrl
 
@@ -61,21 +62,9 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
 
     first = {}
 
-    def first_call(tag, fn, *args):
-        """Lower, compile and run once, each timed (on GPUs the maze's first call took minutes: which part?).
-        Returns the compiled program, which the timed calls use."""
-        print(f"  [{name} B={batch}] {tag}: lowering + compiling ...", flush=True)
-        t0 = time.perf_counter()
-        lowered = fn.lower(*args)
-        t1 = time.perf_counter()
-        compiled = lowered.compile()
-        t2 = time.perf_counter()
-        print(f"  [{name} B={batch}] {tag}: lower {t1 - t0:.1f} s, compile {t2 - t1:.1f} s; first run ...", flush=True)
-        jax.block_until_ready(compiled(*args))
-        t3 = time.perf_counter()
-        first.update({f"{tag}_lower_s": t1 - t0, f"{tag}_compile_s": t2 - t1, f"{tag}_first_run_s": t3 - t2,
-                      f"{tag}_first_call_s": t3 - t0})
-        print(f"  [{name} B={batch}] {tag}: first run {t3 - t2:.1f} s", flush=True)
+    def first_call(tag, fn, *args):  # lower / compile / first run timed apart: the maze's GPU compile took minutes
+        compiled, times, _ = benchutil.first_call(f"{name} B={batch} {tag}", fn, *args)
+        first.update({f"{tag}_{k}": v for k, v in times.items()})
         return compiled
 
     env_c = first_call("env", env_only, carry.env_state, actions)

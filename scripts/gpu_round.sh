@@ -51,7 +51,7 @@ probe)
       --json "$OUT/probe_maze.json" > "$OUT/probe_a.txt" 2>&1 ) &
   ( CAP=220 XLA_FLAGS=--xla_disable_hlo_passes=constant_folding run python3 scripts/probe_compile.py --envs maze \
       --batch 32 --parts reset render env_step net_init --json "$OUT/probe_maze_nofold.json" > "$OUT/probe_b.txt" 2>&1 ) &
-  ( CAP=420 run python3 -m xsrl_jax.train env=cheetah max_epochs=2 algo.epoch_steps=256 video_every=0 progress=false \
+  ( CAP=420 run python3 -m xsrl_jax.train env=cheetah max_epochs=2 algo.epoch_steps=512 video_every=0 progress=false \
       run_dir=/tmp/runs/cheetah_gpu testset_dir=/tmp/runs/testsets > "$OUT/cli_cheetah.txt" 2>&1 ) &
   wait
   ls -l --time-style=+%T.%N /tmp/dumpA 2>/dev/null | sort -k6 > "$OUT/dumpA_ls.txt"

@@ -15,12 +15,12 @@ import argparse
 import json
 import os
 import platform
-import time
 
 import jax
 import jax.numpy as jnp
 
 import envs_mjx
+from benchutil import first_call
 from xsrl_jax import xsrl
 
 
@@ -32,24 +32,10 @@ def probe(name: str, batch: int, parts: list[str], out: list[dict], write) -> No
     state = None
 
     def one(tag, fn, *args):
-        print(f"[{name} B={batch}] {tag}: lowering ...", flush=True)
-        t0 = time.perf_counter()
-        lowered = jax.jit(fn).lower(*args)
-        t1 = time.perf_counter()
-        lines = lowered.as_text().count("\n")
-        print(f"[{name} B={batch}] {tag}: lowered in {t1 - t0:.1f} s ({lines} StableHLO lines); compiling ...",
-              flush=True)
-        t2 = time.perf_counter()
-        compiled = lowered.compile()
-        t3 = time.perf_counter()
-        print(f"[{name} B={batch}] {tag}: compiled in {t3 - t2:.1f} s; first run ...", flush=True)
-        res = jax.block_until_ready(compiled(*args))
-        t4 = time.perf_counter()
-        print(f"[{name} B={batch}] {tag}: first run {t4 - t3:.2f} s", flush=True)
-        out.append({"env": name, "batch": batch, "program": tag, "stablehlo_lines": lines, "lower_s": t1 - t0,
-                    "compile_s": t3 - t2, "first_run_s": t4 - t3})
+        _, times, result = first_call(f"{name} B={batch} {tag}", jax.jit(fn), *args)
+        out.append({"env": name, "batch": batch, "program": tag, **times})
         write()
-        return res
+        return result
 
     if "reset" in parts or "render" in parts or "env_step" in parts:
         state = one("reset", venv.reset, key)
