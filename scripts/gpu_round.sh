@@ -4,6 +4,8 @@
 #   call 1: carry [".whl", ".wpa"]  command: bash scripts/gpu_round.sh 1
 #   call 2: carry [".wpb"]          command: bash scripts/gpu_round.sh 2
 #   call 3: carry [".wpc"]          command: bash scripts/gpu_round.sh 3
+#   repro (Table 4 on the pendulum, resumable over back-to-back calls, + Figure 6 on the maze at the first call):
+#     carry [".wpb"] (or [".whl"] on a fresh machine)   command: bash scripts/gpu_round.sh repro
 #   probe (diagnostics): carry [".whl"]; per-program lower / compile / first-run times of the maze, per-pass HLO dumps
 # .whl: shared/tools/device-wheels.sh (minus orbax, which the image has). .wpa/.wpb/.wpc: three pieces of a tar of
 # warp-lang 1.18.0 without its CPU compiler (warp-clang), examples and tests, warp.so xz-compressed (see BENCHMARKS.md).
@@ -79,6 +81,21 @@ probe)
   run python3 scripts/bench_envs.py --envs cheetah pendulum --batch 32 1024 4096 --parts env physics \
     --json "$OUT/envs_gpu.json"
   run python3 scripts/bench_warp.py --envs pendulum --batch 32 1024 4096 8192 --sizes 64 96 --json "$OUT/warp_pendulum.json"
+  ;;
+repro)
+  # one GPU, 16 host cores: 4 jobs at once overlap their compiles; Figure 6 (XSRL / MaxEnt / random, one seed, no
+  # distractor) beside them at the first call. Budgets: SRL / SAC / SAC_EVALS / SEEDS (see README "Results")
+  [ -d .wpb ] && cp .wpb/p1 /tmp/wparts/
+  if [ ! -f /tmp/fig6/figure6.json ]; then
+    ( CAP=$(( $(left) - 30 )) run python3 scripts/figure6.py --seeds 0 --distractor off --max-steps ${FIG_STEPS:-20480} \
+        --visit-every 2 --out /tmp/fig6 > /tmp/fig6.txt 2>&1 ) &
+  fi
+  PYTHONUNBUFFERED=1 run python3 scripts/reproduce.py --envs pendulum --seeds ${SEEDS:-0 1} --srl-steps ${SRL:-8192} \
+    --sac-steps ${SAC:-200000} --sac-evals ${SAC_EVALS:-10} --parallel ${PAR:-4} --time-limit $(( $(left) - 45 )) \
+    --out /tmp/repro --pack "$OUT"
+  wait
+  tail -5 /tmp/fig6.txt >> "$OUT/log.txt" 2>/dev/null
+  cp /tmp/fig6/figure6.json /tmp/fig6/figure6.png "$OUT/" 2>/dev/null
   ;;
 esac
 echo "stage $stage done in $((SECONDS - T0)) s" | tee -a "$OUT/log.txt"

@@ -49,37 +49,109 @@ class Clock:
 def run_job(name: str, cmd: list[str], done: str, clock: Clock, log: list, min_s: float, mark: bool = False) -> str:
     """Runs ``cmd`` unless ``done`` exists; returns 'done', 'ran', 'cut', 'failed' or 'skipped' (no time).
     ``mark``: the job writes no result file of its own; ``done`` is created when it exits with 0."""
-    if os.path.exists(done):
-        log.append({"job": name, "status": "done"})
-        return "done"
-    left = clock.left()
-    if left < min_s:
-        log.append({"job": name, "status": "skipped", "why": f"{left:.0f} s left"})
-        return "skipped"
-    print(f"[reproduce] {name}: {' '.join(cmd)}", flush=True)
-    t = time.monotonic()
+    return run_jobs([(name, cmd, done, [])], clock, log, min_s, marks={name} if mark else set())[name]
+
+
+def _tail(path: str | None, n: int = 12) -> list[str]:
+    if not path or not os.path.exists(path):
+        return []
+    with open(path, errors="replace") as f:
+        return [ln.rstrip()[-300:] for ln in f.readlines()[-n:]]
+
+
+def run_jobs(jobs: list, clock: Clock, log: list, min_s: float, parallel: int = 1, marks: set = frozenset(),
+             logdir: str | None = None, poll_s: float = 0.5) -> dict[str, str]:
+    """Runs (name, cmd, done, needs) jobs, at most ``parallel`` at once, each in the order given once the files in
+    ``needs`` exist; a job whose needs can no longer appear (their job failed, was cut or skipped) is skipped. A job
+    is not started with less than ``min_s`` seconds left; at the time limit every running job is cut (SIGTERM, then
+    SIGKILL after 30 s). With ``logdir`` each job's output goes to ``logdir/<name>.log`` (its tail is printed and
+    logged when it fails), else to this process's stdout. Returns each job's status."""
+    status: dict[str, str] = {}
+    producer = {done: name for name, _, done, _ in jobs}
+    pending = list(jobs)
+    running: dict[str, tuple] = {}  # name -> (Popen, t0, log path, done)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [ROOT, HERE, os.environ.get("PYTHONPATH")])))
-    p = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True)
-    try:
-        rc = p.wait(timeout=None if left == float("inf") else left)
-        if mark and rc == 0:
-            open(done, "w").close()
-        status = "ran" if rc == 0 and os.path.exists(done) else "failed"
-    except subprocess.TimeoutExpired:
-        os.killpg(p.pid, signal.SIGTERM)
-        try:
-            p.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-        rc, status = None, "cut"
-    log.append({"job": name, "status": status, "returncode": rc, "wall_s": round(time.monotonic() - t, 1)})
-    print(f"[reproduce] {name}: {status} in {time.monotonic() - t:.0f} s", flush=True)
+
+    def finish(name, st, rc, t0, path, why=None):
+        status[name] = st
+        rec = {"job": name, "status": st}
+        if t0 is not None:
+            rec.update(returncode=rc, wall_s=round(time.monotonic() - t0, 1))
+        if why:
+            rec["why"] = why
+        if st in ("failed", "cut") and path:
+            rec["tail"] = _tail(path)
+            print("\n".join(f"  | {ln}" for ln in rec["tail"]), flush=True)
+        log.append(rec)
+        if t0 is not None:
+            print(f"[reproduce] {name}: {st} in {time.monotonic() - t0:.0f} s", flush=True)
+
+    while pending or running:
+        started = False
+        for job in list(pending):  # start what can start, in order
+            name, cmd, done, needs = job
+            if os.path.exists(done):
+                pending.remove(job)
+                status[name] = "done"
+                log.append({"job": name, "status": "done"})
+                continue
+            lost = [n for n in needs if not os.path.exists(n) and producer.get(n) is not None
+                    and status.get(producer[n]) not in (None, "ran", "done")]
+            if lost or any(not os.path.exists(n) and n not in producer for n in needs):
+                pending.remove(job)
+                finish(name, "skipped", None, None, None, why=f"needs {lost or needs}")
+                continue
+            if any(not os.path.exists(n) for n in needs) or len(running) >= parallel:
+                continue
+            left = clock.left()
+            if left < min_s:
+                pending.remove(job)
+                finish(name, "skipped", None, None, None, why=f"{left:.0f} s left")
+                continue
+            pending.remove(job)
+            print(f"[reproduce] {name}: {' '.join(cmd)}", flush=True)
+            path = None
+            if logdir:
+                os.makedirs(logdir, exist_ok=True)
+                path = os.path.join(logdir, name.replace("/", "__") + ".log")
+            out = open(path, "w") if path else None
+            p = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True, stdout=out,
+                                 stderr=subprocess.STDOUT if out else None)
+            if out:
+                out.close()
+            running[name] = (p, time.monotonic(), path, done)
+            started = True
+        if not running:
+            if not started:  # what is left waits on files no job will write
+                for name, _, _, needs in pending:
+                    finish(name, "skipped", None, None, None, why=f"needs {needs}")
+                pending = []
+            continue
+        time.sleep(poll_s)
+        for name, (p, t0, path, done) in list(running.items()):
+            rc = p.poll()
+            if rc is None:
+                continue
+            del running[name]
+            if name in marks and rc == 0:
+                open(done, "w").close()
+            finish(name, "ran" if rc == 0 and os.path.exists(done) else "failed", rc, t0, path)
+        if clock.left() <= 0:
+            for name, (p, t0, path, done) in list(running.items()):
+                os.killpg(p.pid, signal.SIGTERM)
+            for name, (p, t0, path, done) in list(running.items()):
+                try:
+                    p.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
+                del running[name]
+                finish(name, "cut", None, t0, path)
     return status
 
 
-def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str]]:
-    """(name, command, file that marks it done) for one env, in the order they run."""
+def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str, list[str]]]:
+    """(name, command, file that marks it done, files it needs) for one env, in the order they start."""
     py = sys.executable
     out = os.path.abspath(args.out)
     srl, tr = os.path.join(out, "srl"), os.path.join(out, "transfer")
@@ -88,17 +160,20 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
     tr_q = ["preset=quick"] if args.quick else []
     srl_budget = [f"max_steps={args.srl_steps}"] if args.srl_steps else []
     sac_budget = [f"sac.num_timesteps={args.sac_steps}"] if args.sac_steps else []
+    if getattr(args, "sac_evals", 0):
+        sac_budget.append(f"sac.num_evals={args.sac_evals}")
     common = ["progress=false", f"testset_dir={os.path.join(out, 'testsets')}"]
     jobs = []
 
     def transfer(repr_name: str, seed: int, run_dir: str | None = None, tag: str | None = None):
         d = os.path.join(tr, env, f"{tag or repr_name}_s{seed}")
+        needs = [os.path.join(run_dir, "summary.json")] if run_dir else []
         repr_arg = "rae" if repr_name == "rae_explor" else repr_name
         cmd = [py, "-m", "xsrl_jax.transfer", f"env={env}", f"repr={repr_arg}", f"seed={seed}", f"run_dir={d}",
                "progress=false", *tr_q, *sac_budget]
         if run_dir:
             cmd.append(f"repr.run_dir={run_dir}")
-        jobs.append((f"{env}/transfer/{tag or repr_name}_s{seed}", cmd, os.path.join(d, "result.json")))
+        jobs.append((f"{env}/transfer/{tag or repr_name}_s{seed}", cmd, os.path.join(d, "result.json"), needs))
         return d
 
     gt_dir = os.path.join(tr, env, f"ground_truth_s{seeds[0]}")
@@ -108,18 +183,20 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
         d = os.path.join(srl, f"{env}_xsrl_s{seed}")
         jobs.append((f"{env}/xsrl_s{seed}", [py, "-m", "xsrl_jax.train", f"env={env}", "algo=xsrl", f"seed={seed}",
                                              f"run_dir={d}", f"resume={_has_ckpt(d)}", "video_every=0", *common,
-                                             *train_q, *srl_budget], os.path.join(d, "summary.json")))
+                                             *train_q, *srl_budget], os.path.join(d, "summary.json"), []))
     for seed in seeds:  # 3. RAE and RAE-explor
         for explor in (False, True):
             name = "rae_explor" if explor else "rae"
             d = os.path.join(srl, f"{env}_{name}_s{seed}")
             cmd = [py, "-m", "xsrl_jax.rae", f"env={env}", f"seed={seed}", f"run_dir={d}", f"resume={_has_ckpt(d)}",
                    *common, *rae_q, *srl_budget]
+            needs = []
             if explor:
                 cmd.append("rae.explor=true")
                 if env != "maze":
                     cmd.append(f"rae.explor_policy={gt_dir}")
-            jobs.append((f"{env}/{name}_s{seed}", cmd, os.path.join(d, "summary.json")))
+                    needs.append(os.path.join(gt_dir, "result.json"))
+            jobs.append((f"{env}/{name}_s{seed}", cmd, os.path.join(d, "summary.json"), needs))
     for seed in seeds:  # 4. SAC on every other representation
         for r in TRANSFER_REPRS[env]:
             if r == "ground_truth":
@@ -134,7 +211,8 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
                "--max-steps", str(args.fig6_steps)]
         if args.quick:
             cmd += ["--num-envs", "4", "--epoch-steps", "256"]
-        jobs.append(("maze/figure6", cmd, os.path.join(fig, f"done_{'_'.join(map(str, seeds))}_{args.fig6_steps}")))
+        jobs.append(("maze/figure6", cmd, os.path.join(fig, f"done_{'_'.join(map(str, seeds))}_{args.fig6_steps}"),
+                     []))
     return jobs
 
 
@@ -175,19 +253,23 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="runs/repro")
     p.add_argument("--srl-steps", type=int, default=0, help="XSRL/RAE step budget (0: early stopping only)")
     p.add_argument("--sac-steps", type=int, default=0, help="SAC env steps per transfer run (0: the env's default)")
+    p.add_argument("--sac-evals", type=int, default=0, help="learning-curve points per SAC run (0: the config's 100)")
     p.add_argument("--fig6-steps", type=int, default=40960)
     p.add_argument("--no-figure6", action="store_true")
     p.add_argument("--time-limit", type=float, default=0, help="seconds for this round (0: no limit)")
     p.add_argument("--min-job-s", type=float, default=60, help="do not start a job with less time than this left")
     p.add_argument("--quick", action="store_true", help="every CLI's quick preset (CPU smoke run)")
+    p.add_argument("--parallel", type=int, default=1,
+                   help="jobs at once (one GPU and many host cores: 3-4 overlap the compiles; outputs go to OUT/logs/)")
     p.add_argument("--pack", default=None, help="copy the small results here (at most 8 files)")
     args = p.parse_args(argv)
     clock = Clock(args.time_limit)
     os.makedirs(args.out, exist_ok=True)
     log: list[dict] = []
-    for env in args.envs:
-        for name, cmd, done in jobs_for(env, args.seeds, args):
-            run_job(name, cmd, done, clock, log, args.min_job_s, mark=name.endswith("figure6"))
+    jobs = [j for env in args.envs for j in jobs_for(env, args.seeds, args)]
+    run_jobs(jobs, clock, log, args.min_job_s, parallel=args.parallel,
+             marks={j[0] for j in jobs if j[0].endswith("figure6")},
+             logdir=os.path.join(args.out, "logs") if args.parallel > 1 else None)
     report = os.path.join(args.out, "report")
     if clock.left() > 20:
         subprocess.run([sys.executable, os.path.join(HERE, "table4.py"), "--runs", os.path.join(args.out, "transfer"),

@@ -78,3 +78,28 @@ def test_pack_is_small_and_leaves_checkpoints(tmp_path):
     with tarfile.open(tmp_path / "pack" / "runs_json.tgz") as t:
         names = t.getnames()
     assert "srl/pendulum_xsrl_s0/summary.json" in names and not any("checkpoints" in n for n in names)
+
+
+def test_run_jobs_parallel_with_dependencies(tmp_path):
+    def py(code):
+        return [sys.executable, "-c", code]
+
+    a, b, x, y = (str(tmp_path / n) for n in ("a", "b", "x", "y"))
+    wait = "import os, time\nwhile not os.path.exists({!r}): time.sleep(0.05)\nopen({!r}, 'w').close()"
+    jobs = [
+        # x and y each wait for a file the other writes first: both finish only if they run at the same time
+        ("x", py(f"open({x + '.go'!r}, 'w').close()\n" + wait.format(y + ".go", x)), x, []),
+        ("y", py(f"open({y + '.go'!r}, 'w').close()\n" + wait.format(x + ".go", y)), y, []),
+        ("a", py("raise SystemExit(1)"), a, []),
+        ("needs_a", py("pass"), str(tmp_path / "na"), [a]),  # a failed: skipped, never started
+        ("needs_x", py(f"import os; assert os.path.exists({x!r}); open({b!r}, 'w').close()"), b, [x]),
+    ]
+    log = []
+    st = reproduce.run_jobs(jobs, reproduce.Clock(60), log, 0, parallel=2, logdir=str(tmp_path / "logs"))
+    assert st == {"x": "ran", "y": "ran", "a": "failed", "needs_a": "skipped", "needs_x": "ran"}
+    assert os.path.exists(tmp_path / "logs" / "a.log")
+    # one at a time the same pair cannot both finish: the first is cut at the time limit, the second never starts
+    for f in (x, y, x + ".go", y + ".go"):
+        os.remove(f)
+    st = reproduce.run_jobs(jobs[:2], reproduce.Clock(3), [], 0.5, parallel=1)
+    assert st["x"] == "cut" and st["y"] == "skipped"
