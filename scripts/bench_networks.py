@@ -146,7 +146,7 @@ def main() -> None:
 
     backend = jax.default_backend()
     print(f"backend {backend} ({jax.devices()[0].device_kind}), jax {jax.__version__}, {platform.processor() or ''}")
-    print("auto ->", {layer: N.resolve_impl("auto", layer) for layer in N.AUTO_CPU})
+    print("auto ->", {layer: N.resolve_impl("auto", layer, args.batch) for layer in N.AUTO_CPU})
     out = {"backend": backend, "jax": jax.__version__, "batch": args.batch, "n_stack": args.n_stack, "steps": {}}
     res = bench_steps(args.impls, args.batch, args.n_stack, args.state_dim, args.action_dim, args.repeats,
                       args.lax_repeats)

@@ -39,10 +39,10 @@ case "$stage" in
   # XLA's fusion autotuner on, the maze's programs took minutes to compile; the cheapest compiles still go first
   CAP=200 run python3 scripts/bench_train.py --envs maze pendulum --batch 32 1024 --steps 128 --json "$OUT/train_mp.json"
   CAP=150 run python3 scripts/bench_train.py --envs cheetah --batch 32 1024 --steps 128 --json "$OUT/train_c.json"
+  CAP=100 run python3 scripts/bench_train.py --envs maze --batch 4096 --steps 128 --json "$OUT/train_m4096.json"
   # the flag's effect on the steady state (its compile-time effect is known): autotuner back on, pendulum only
   CAP=90 XSRL_KEEP_XLA_FLAGS=1 run python3 scripts/bench_train.py --envs pendulum --batch 32 --steps 128 \
     --json "$OUT/train_p_autotuner_on.json"
-  run python3 scripts/bench_train.py --envs maze --batch 4096 --steps 128 --json "$OUT/train_m4096.json"
   ;;
 probe)
   # the maze's first GPU call: which program, and which XLA pass? Three processes at once (compiles use the host CPU):

@@ -150,6 +150,12 @@ def test_auto_resolution():
         assert N.resolve_impl("auto", layer) == (N.AUTO_CPU.get(layer, "fast") if expect_cpu else "lax")
         assert N.resolve_impl("lax", layer) == "lax" and N.resolve_impl("fast", layer) == "fast"
     assert set(N.AUTO_CPU.values()) <= {"lax", "fast"}
+    big = N.AUTO_CPU_LARGE_B
+    for layer in N.AUTO_CPU:  # the large-batch choice applies from AUTO_CPU_LARGE_B images per call on
+        want = N.AUTO_CPU_LARGE.get(layer, N.AUTO_CPU[layer]) if expect_cpu else "lax"
+        assert N.resolve_impl("auto", layer, big) == want
+        assert N.resolve_impl("auto", layer, big - 1) == N.resolve_impl("auto", layer)
+    assert N.resolve_impl("lax", "alpha_conv1", big) == "lax"
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -104,16 +104,29 @@ AUTO_CPU: dict[str, str] = {
 }
 
 
-def resolve_impl(impl: str, layer: str = "") -> str:
+# ... and from AUTO_CPU_LARGE_B images per call on (same script, B=256, 2026-12-16): XLA's conv scales worse than the
+# im2col matmul on the first two layers (fwd+bwd ms, lax vs fast: conv1 829 vs 512, conv2 1336 vs 719; conv3 434 vs
+# 556 stays lax). B between 32 and 256 is not measured; the switch sits at 128.
+AUTO_CPU_LARGE_B = 128
+AUTO_CPU_LARGE: dict[str, str] = {"alpha_conv1": "fast", "alpha_conv2": "fast"}
+
+
+def resolve_impl(impl: str, layer: str = "", batch: int | None = None) -> str:
     """The formulation ("lax" or "fast") that ``impl`` means for ``layer`` (a key of ``AUTO_CPU``) on the backend.
 
-    ``"auto"``: on CPU the per-layer choice of ``AUTO_CPU`` ("fast" for a layer not listed); on GPU/TPU ``"lax"``.
+    ``"auto"``: on CPU the per-layer choice of ``AUTO_CPU`` ("fast" for a layer not listed), overridden by
+    ``AUTO_CPU_LARGE`` when the call's ``batch`` (leading dimension) is at least ``AUTO_CPU_LARGE_B``; on GPU/TPU
+    ``"lax"``.
     GPU has not been measured for this choice: cuDNN handles these convolutions well, so "lax" is kept there until
     there is evidence (the conv5+GAP rewrite needs 16x fewer FLOPs than the conv on any device and is the first
     candidate to try there).
     """
     if impl == "auto":
-        return AUTO_CPU.get(layer, "fast") if jax.default_backend() == "cpu" else "lax"
+        if jax.default_backend() != "cpu":
+            return "lax"
+        if batch is not None and batch >= AUTO_CPU_LARGE_B and layer in AUTO_CPU_LARGE:
+            return AUTO_CPU_LARGE[layer]
+        return AUTO_CPU.get(layer, "fast")
     if impl not in ("lax", "fast"):
         raise ValueError(f"impl must be 'auto', 'lax' or 'fast', got {impl!r}")
     return impl
@@ -343,7 +356,7 @@ class Conv5(nn.Module):
         kinit, binit = _inits(self.init_scheme, shape)
         kernel = self.param("kernel", kinit, shape, jnp.float32)
         bias = self.param("bias", binit, (self.features,), jnp.float32)
-        impl = resolve_impl(self.impl, self.layer)
+        impl = resolve_impl(self.impl, self.layer, math.prod(x.shape[:-3]))
         if self.gap:
             y = conv_gap_linear(x, kernel) if impl == "fast" else conv_gap_lax(x, kernel)
         else:
@@ -369,7 +382,7 @@ class ConvT5(nn.Module):
         kinit, binit = _inits(self.init_scheme, shape)
         kernel = self.param("kernel", kinit, shape, jnp.float32)
         bias = self.param("bias", binit, (self.features,), jnp.float32)
-        impl = resolve_impl(self.impl, self.layer)
+        impl = resolve_impl(self.impl, self.layer, math.prod(x.shape[:-3]))
         y = conv_transpose_subpixel(x, kernel) if impl == "fast" else conv_transpose_lax(x, kernel)
         return y + bias
 
