@@ -37,8 +37,10 @@ case "$stage" in
 1)
   # since 2026-12-16 envs_mjx sets --xla_gpu_experimental_enable_fusion_autotuner=false (envs_mjx/xla_flags.py): with
   # XLA's fusion autotuner on, the maze's programs took minutes to compile; the cheapest compiles still go first
-  CAP=200 run python3 scripts/bench_train.py --envs maze pendulum --batch 32 1024 --steps 128 --json "$OUT/train_mp.json"
-  CAP=150 run python3 scripts/bench_train.py --envs cheetah --batch 32 1024 --steps 128 --json "$OUT/train_c.json"
+  # B_MP / B_C / CAP_MP: batch sizes and cap of the first two benchmarks (a short call: B_MP=1024 CAP_MP=160)
+  CAP=${CAP_MP:-200} run python3 scripts/bench_train.py --envs maze pendulum --batch ${B_MP:-32 1024} --steps 128 \
+    --json "$OUT/train_mp.json"
+  CAP=150 run python3 scripts/bench_train.py --envs cheetah --batch ${B_C:-32 1024} --steps 128 --json "$OUT/train_c.json"
   CAP=100 run python3 scripts/bench_train.py --envs maze --batch 4096 --steps 128 --json "$OUT/train_m4096.json"
   # the flag's effect on the steady state (its compile-time effect is known): autotuner back on, pendulum only
   CAP=90 XSRL_KEEP_XLA_FLAGS=1 run python3 scripts/bench_train.py --envs pendulum --batch 32 --steps 128 \
