@@ -95,13 +95,13 @@ def run_jobs(jobs: list, clock: Clock, log: list, min_s: float, parallel: int = 
                 status[name] = "done"
                 log.append({"job": name, "status": "done"})
                 continue
-            lost = [n for n in needs if not os.path.exists(n) and producer.get(n) is not None
-                    and status.get(producer[n]) not in (None, "ran", "done")]
-            if lost or any(not os.path.exists(n) and n not in producer for n in needs):
+            missing = [n for n in needs if not os.path.exists(n)]
+            lost = [n for n in missing if n not in producer or producer[n] in status]  # no job left will write it
+            if lost:
                 pending.remove(job)
-                finish(name, "skipped", None, None, None, why=f"needs {lost or needs}")
+                finish(name, "skipped", None, None, None, why=f"needs {lost}")
                 continue
-            if any(not os.path.exists(n) for n in needs) or len(running) >= parallel:
+            if missing or len(running) >= parallel:
                 continue
             left = clock.left()
             if left < min_s:
@@ -160,7 +160,7 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
     tr_q = ["preset=quick"] if args.quick else []
     srl_budget = [f"max_steps={args.srl_steps}"] if args.srl_steps else []
     sac_budget = [f"sac.num_timesteps={args.sac_steps}"] if args.sac_steps else []
-    if getattr(args, "sac_evals", 0):
+    if args.sac_evals:
         sac_budget.append(f"sac.num_evals={args.sac_evals}")
     common = ["progress=false", f"testset_dir={os.path.join(out, 'testsets')}"]
     jobs = []

@@ -15,7 +15,8 @@ import reproduce  # noqa: E402
 
 
 def _args(tmp_path, **kw):
-    a = dict(out=str(tmp_path / "repro"), quick=True, srl_steps=0, sac_steps=0, fig6_steps=512, no_figure6=False)
+    a = dict(out=str(tmp_path / "repro"), quick=True, srl_steps=0, sac_steps=0, sac_evals=0, fig6_steps=512,
+             no_figure6=False)
     a.update(kw)
     return argparse.Namespace(**a)
 

@@ -117,6 +117,14 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None)
     return data
 
 
+def jit_on_testset(fn: Callable, testset: dict, keys: tuple[str, ...] = ("observations", "actions")) -> Callable:
+    """``jax.jit(fn)`` called as ``fn(*args, arrays)`` with the test set's ``keys`` as an argument: a closed-over
+    array would be a constant of the program, which XLA constant-folds through at compile time."""
+    arrays = {k: jnp.asarray(testset[k]) for k in keys}
+    jitted = jax.jit(fn)
+    return lambda *args: jitted(*args, arrays)
+
+
 def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array:
     """spec 3.9: one recurrent pass over the trajectory, s_0 = phi(o_0, 0, 0); the first transition only
     bootstraps (the original never feeds o_0 -> o_1 with its action); then for t >= 1

@@ -313,11 +313,8 @@ def run(cfg: dict) -> dict:
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
     testset = evaluate.load_or_make_testset(env_name, cfg.get("testset_dir", "runs/testsets"),
                                             dict(cfg["env"].get("options") or {}))
-    ts_obs = {"observations": jnp.asarray(testset["observations"])}  # an argument: no compile-time constant folding
-    eval_jit = jax.jit(lambda enc, dec, ts: reconstruction_error(nets, enc, dec, ts, n_stack))
-
-    def eval_fn(enc, dec):
-        return eval_jit(enc, dec, ts_obs)
+    eval_fn = evaluate.jit_on_testset(lambda enc, dec, ts: reconstruction_error(nets, enc, dec, ts, n_stack),
+                                      testset, keys=("observations",))
     steps_per_epoch = rcfg.epoch_steps
     max_steps = int(cfg.get("max_steps", 0)) or None
     max_epochs = int(cfg["max_epochs"])

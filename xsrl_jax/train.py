@@ -166,13 +166,9 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
     ts_name, ts_options = venv.testset if on_host else (cfg["env"]["name"], dict(cfg["env"].get("options") or {}))
     testset = evaluate.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
-    # the test set is an argument, not a constant of the program: XLA would constant-fold through it at compile time
-    ts_arrays = {k: jnp.asarray(testset[k]) for k in ("observations", "actions")}
-    eval_jit = jax.jit(lambda phi, omega, ts: evaluate.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega, ts,
-                                                                        spec.n_stack))
-
-    def eval_fn(phi, omega):
-        return eval_jit(phi, omega, ts_arrays)
+    eval_fn = evaluate.jit_on_testset(
+        lambda phi, omega, ts: evaluate.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega, ts, spec.n_stack),
+        testset)
     steps_per_epoch = xcfg.epoch_steps
     max_steps = int(cfg.get("max_steps", 0)) or None
     max_epochs = int(cfg["max_epochs"])
