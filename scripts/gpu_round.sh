@@ -42,6 +42,8 @@ case "$stage" in
     --json "$OUT/train_mp.json"
   CAP=150 run python3 scripts/bench_train.py --envs cheetah --batch ${B_C:-32 1024} --steps 128 --json "$OUT/train_c.json"
   CAP=100 run python3 scripts/bench_train.py --envs maze --batch 4096 --steps 128 --json "$OUT/train_m4096.json"
+  # the maze's 500 steps/s target at B=32: the networks' im2col / linear formulations (fewer FLOPs for conv5+GAP)
+  CAP=70 run python3 scripts/bench_train.py --envs maze --batch 32 --steps 128 --impl fast --json "$OUT/train_m_fast.json"
   # the flag's effect on the steady state (its compile-time effect is known): autotuner back on, pendulum only
   CAP=90 XSRL_KEEP_XLA_FLAGS=1 run python3 scripts/bench_train.py --envs pendulum --batch 32 --steps 128 \
     --json "$OUT/train_p_autotuner_on.json"
