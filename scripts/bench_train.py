@@ -54,9 +54,9 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
     a = actions[0]
 
     @jax.jit
-    def nets_only(st):
+    def nets_only(st, o, s, a):  # the batch as arguments: closed over, XLA constant-folds through it at compile time
         def body(st, _):
-            st, loss, _ = xsrl.srl_update(nets, cfg, spec.n_stack, st, o, carry.s, a, o)
+            st, loss, _ = xsrl.srl_update(nets, cfg, spec.n_stack, st, o, s, a, o)
             return st, loss
         return jax.lax.scan(body, st, None, length=steps)
 
@@ -69,8 +69,8 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
 
     env_c = first_call("env", env_only, carry.env_state, actions)
     t_env = timed(env_c, carry.env_state, actions, repeats=repeats)
-    nets_c = first_call("nets", nets_only, carry.xsrl)
-    t_nets = timed(nets_c, carry.xsrl, repeats=repeats)
+    nets_c = first_call("nets", nets_only, carry.xsrl, o, carry.s, a)
+    t_nets = timed(nets_c, carry.xsrl, o, carry.s, a, repeats=repeats)
     train_c = first_call("train", train, carry)
     t_train = timed(train_c, carry, repeats=repeats)
     return {"train_steps_per_s": steps / t_train, "train_agent_steps_per_s": batch * steps / t_train,
