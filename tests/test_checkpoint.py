@@ -198,6 +198,21 @@ def test_meta_round_trip_exact(tmp_path):
     assert got == meta
 
 
+def test_read_meta_without_the_arrays(tmp_path):
+    ck = Checkpointer(str(tmp_path / "c"))
+    with pytest.raises(CheckpointError, match="no checkpoint in"):
+        ck.read_meta()
+    ck.save(1, {"w": jnp.ones(2)}, {"epoch": 1})
+    ck.save(2, {"w": jnp.ones(2)}, {"epoch": 2})
+    assert ck.read_meta() == {"epoch": 2} and ck.read_meta(1) == {"epoch": 1}
+    with pytest.raises(CheckpointError, match=r"for step 7 \(available steps: \[1, 2\]\)"):
+        ck.read_meta(7)
+    with open(os.path.join(tmp_path, "c", "2", "meta.json"), "w") as f:
+        f.write('{"epoch": 3}')  # a tampered meta is refused, as by restore
+    with pytest.raises(CheckpointError, match=r"step 2 .*corrupt: checksum mismatch in file meta.json"):
+        ck.read_meta()
+
+
 def test_meta_not_json_rejected_and_nothing_written(tmp_path):
     ck = Checkpointer(str(tmp_path / "c"))
     for bad in [{"t": (1, 2)}, {1: "int key"}, {"a": np.float32(1.0)}, {"o": object()}]:

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from xsrl_jax import evaluate, host, train
+from xsrl_jax import evaluate, host, train, xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError
 from xsrl_jax.logging import read_metrics
 
@@ -79,7 +79,11 @@ def test_cli_quick_preset_smoke(tmp_path):
                                             rtol=1e-4)
 
 
-def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path):
+def _not_called(*args, **kwargs):
+    raise AssertionError("the carry was built before the resume check")
+
+
+def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypatch):
     full, killed = tmp_path / "full", tmp_path / "killed"
     summary = train.run(_config(full, SMALL + ["max_epochs=2"]))
     assert summary["epochs"] == 2
@@ -96,8 +100,13 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert Checkpointer(str(ck)).latest_step() >= 1
-    with pytest.raises(train.TrainingError, match="resume=true"):
-        train.run(_config(killed, SMALL + ["max_epochs=2"]))
+    with monkeypatch.context() as m:  # refusals come from the checkpoint's meta, before anything is built
+        m.setattr(xsrl, "init_carry", _not_called)
+        with pytest.raises(train.TrainingError, match="resume=true"):
+            train.run(_config(killed, SMALL + ["max_epochs=2"]))
+        with pytest.raises(CheckpointError, match="refusing to resume"):
+            train.run(_config(killed, SMALL + ["max_epochs=3", "resume=true", "seed=1"]))
+    assert json.load(open(killed / "config.json"))["seed"] == 0  # the refused runs did not overwrite it
     resumed = train.run(_config(killed, SMALL + ["max_epochs=2", "resume=true"]))
     assert resumed["epochs"] == 2
     a, b = _leaves(str(full), 2), _leaves(str(killed), 2)
@@ -107,9 +116,6 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path):
     la = [m["train/loss_next_obs"] for m in read_metrics(str(full))]
     lb = [m["train/loss_next_obs"] for m in read_metrics(str(killed))]
     assert la == lb[:2]
-    # a checkpoint of another config is refused, never silently restarted
-    with pytest.raises(CheckpointError, match="refusing to resume"):
-        train.run(_config(killed, SMALL + ["max_epochs=3", "resume=true", "seed=1", f"run_dir={killed}"]))
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):

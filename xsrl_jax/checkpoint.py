@@ -347,6 +347,30 @@ class Checkpointer:
             if _sha256(p) != info["sha256"]:
                 raise self._err(step, f"corrupt: checksum mismatch in file {rel}")
 
+    def read_meta(self, step: int | None = None) -> dict:
+        """The meta dict of checkpoint ``step`` (default: latest) without reading its arrays: for deciding whether to
+        resume before building the template. The manifest and meta.json are verified; ``restore`` verifies the rest."""
+        if step is None:
+            step = self.latest_step()
+            if step is None:
+                raise CheckpointError(f"no checkpoint in {self.directory} (no committed step directory)")
+        step = int(step)
+        if not os.path.isdir(self._step_dir(step)):
+            raise CheckpointError(f"no checkpoint in {self.directory} for step {step} (available steps: "
+                                  f"{self.all_steps()})")
+        manifest = self._load_manifest(step)
+        info = (manifest.get("files") or {}).get(_META)
+        p = os.path.join(self._step_dir(step), _META)
+        if not isinstance(info, dict) or not os.path.isfile(p):
+            raise self._err(step, f"corrupt: {_META} is missing")
+        if os.path.getsize(p) != info.get("size") or _sha256(p) != info.get("sha256"):
+            raise self._err(step, f"corrupt: checksum mismatch in file {_META}")
+        try:
+            with open(p, encoding="utf-8") as f:
+                return json.load(f)
+        except (OSError, ValueError) as e:
+            raise self._err(step, f"corrupt: unreadable {_META} ({e})") from e
+
     def restore(self, template, step: int | None = None) -> tuple[Any, dict]:
         """Restore checkpoint ``step`` (default: latest) into the pytree structure, shapes and dtypes of ``template``.
 

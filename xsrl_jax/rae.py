@@ -286,7 +286,7 @@ def run(cfg: dict) -> dict:
     """Trains an RAE from a plain config dict (the resolved Hydra config); returns the summary."""
     from xsrl_jax import evaluate
     from xsrl_jax.logging import Progress, RunLogger
-    from xsrl_jax.train import start_or_resume
+    from xsrl_jax.train import check_resumable, start_or_resume
 
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
@@ -299,15 +299,16 @@ def run(cfg: dict) -> dict:
     n_stack = venv.config.n_stack
     nets = make_nets(rcfg, n_stack)
     run_dir = cfg["run_dir"]
+    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
+    fingerprint = {"env": cfg["env"], "rae": cfg["rae"], "num_envs": num_envs, "seed": int(cfg["seed"])}
+    check_resumable(ckpt, cfg, fingerprint, RAEError)  # a refused resume leaves the run directory as it was
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "config.json"), "w") as f:
         json.dump(cfg, f, indent=1, default=str)
 
-    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
     epoch_fn = jax.jit(make_epoch(venv, rcfg, n_stack, policy), donate_argnums=0)
     carry = jax.jit(lambda k: init_carry(venv, rcfg, k))(jax.random.PRNGKey(int(cfg["seed"])))
     es = cfg["early_stopping"]
-    fingerprint = {"env": cfg["env"], "rae": cfg["rae"], "num_envs": num_envs, "seed": int(cfg["seed"])}
     carry, _, epoch, stopper = start_or_resume(ckpt, carry, cfg, fingerprint, RAEError)
 
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))

@@ -88,25 +88,39 @@ class EarlyStopping:
         return dataclasses.asdict(self)
 
 
-def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, fingerprint: dict, error_cls=RuntimeError):
-    """A fresh start, or (``resume=true``) the last checkpoint of ``ckpt`` if it was made with ``fingerprint``.
+def check_resumable(ckpt: Checkpointer, cfg: dict, fingerprint: dict, error_cls=RuntimeError) -> int | None:
+    """The checkpoint step a run would resume from (None: a fresh start), decided from the checkpoint's meta alone, so
+    that a refusal comes before anything is compiled or written into the run directory.
 
-    Returns (carry, meta or None, epoch, early stopper). Checkpoints without ``resume=true`` raise ``error_cls``;
-    a checkpoint of another config raises CheckpointError (never a silent restart)."""
-    es = cfg["early_stopping"]
-    stopper = EarlyStopping(window=es["window"], patience=es["patience"], min_epochs=es["min_epochs"],
-                            rel_tol=es["rel_tol"])
-    if ckpt.latest_step() is None:
-        if cfg.get("resume", False):
-            print(f"resume=true but {ckpt.directory} has no checkpoint yet: starting from scratch")
-        return carry, None, 0, stopper
+    Checkpoints without ``resume=true`` raise ``error_cls``; a checkpoint of another config raises CheckpointError
+    (never a silent restart); a corrupt latest checkpoint raises CheckpointError."""
+    step = ckpt.latest_step()
+    if step is None:
+        return None
     if not cfg.get("resume", False):
-        raise error_cls(f"{cfg['run_dir']} already holds checkpoints (last epoch {ckpt.latest_step()}); pass "
+        raise error_cls(f"{cfg['run_dir']} already holds checkpoints (last epoch {step}); pass "
                         f"resume=true to continue it, or choose another run_dir")
-    carry, meta = ckpt.restore(carry)
+    meta = ckpt.read_meta(step)
     if meta.get("fingerprint") != json.loads(json.dumps(fingerprint)):
         raise CheckpointError(f"checkpoint in {cfg['run_dir']} was made with {meta.get('fingerprint')}, "
                               f"not with this config {fingerprint}: refusing to resume it")
+    return step
+
+
+def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, fingerprint: dict, error_cls=RuntimeError):
+    """A fresh start, or (``resume=true``) the last checkpoint of ``ckpt`` if it was made with ``fingerprint``
+    (the checks of ``check_resumable``).
+
+    Returns (carry, meta or None, epoch, early stopper)."""
+    es = cfg["early_stopping"]
+    stopper = EarlyStopping(window=es["window"], patience=es["patience"], min_epochs=es["min_epochs"],
+                            rel_tol=es["rel_tol"])
+    step = check_resumable(ckpt, cfg, fingerprint, error_cls)
+    if step is None:
+        if cfg.get("resume", False):
+            print(f"resume=true but {ckpt.directory} has no checkpoint yet: starting from scratch")
+        return carry, None, 0, stopper
+    carry, meta = ckpt.restore(carry, step=step)
     return carry, meta, int(meta["epoch"]), EarlyStopping(**meta["early_stopping"])
 
 
@@ -131,11 +145,13 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
     on_host = isinstance(venv, host.HostEnv)
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
     run_dir = cfg["run_dir"]
+    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
+    fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": num_envs, "seed": int(cfg["seed"])}
+    check_resumable(ckpt, cfg, fingerprint, TrainingError)  # a refused resume leaves the run directory as it was
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "config.json"), "w") as f:
         json.dump(cfg, f, indent=1, default=str)
 
-    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
     if on_host and str(cfg.get("devices", 1)) != "1":
         raise ValueError(f"devices={cfg.get('devices')}: the host env {cfg['env']['name']!r} runs on one device")
     if on_host:  # PyBullet steps on the host; the same jitted updates around it
@@ -150,7 +166,6 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
             epoch_fn = parallel.jit_epoch(xsrl.make_epoch(venv, xcfg, spec), carry, mesh, num_envs)
         else:
             epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
-    fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": num_envs, "seed": int(cfg["seed"])}
     carry, meta, epoch, stopper = start_or_resume(ckpt, carry, cfg, fingerprint, TrainingError)
     end_detection = None  # maze: when an agent first crossed the end-of-maze line (Figure 6)
     if meta is not None:
