@@ -347,36 +347,8 @@ class Checkpointer:
             if _sha256(p) != info["sha256"]:
                 raise self._err(step, f"corrupt: checksum mismatch in file {rel}")
 
-    def read_meta(self, step: int | None = None) -> dict:
-        """The meta dict of checkpoint ``step`` (default: latest) without reading its arrays: for deciding whether to
-        resume before building the template. The manifest and meta.json are verified; ``restore`` verifies the rest."""
-        if step is None:
-            step = self.latest_step()
-            if step is None:
-                raise CheckpointError(f"no checkpoint in {self.directory} (no committed step directory)")
-        step = int(step)
-        if not os.path.isdir(self._step_dir(step)):
-            raise CheckpointError(f"no checkpoint in {self.directory} for step {step} (available steps: "
-                                  f"{self.all_steps()})")
-        manifest = self._load_manifest(step)
-        info = (manifest.get("files") or {}).get(_META)
-        p = os.path.join(self._step_dir(step), _META)
-        if not isinstance(info, dict) or not os.path.isfile(p):
-            raise self._err(step, f"corrupt: {_META} is missing")
-        if os.path.getsize(p) != info.get("size") or _sha256(p) != info.get("sha256"):
-            raise self._err(step, f"corrupt: checksum mismatch in file {_META}")
-        try:
-            with open(p, encoding="utf-8") as f:
-                return json.load(f)
-        except (OSError, ValueError) as e:
-            raise self._err(step, f"corrupt: unreadable {_META} ({e})") from e
-
-    def restore(self, template, step: int | None = None) -> tuple[Any, dict]:
-        """Restore checkpoint ``step`` (default: latest) into the pytree structure, shapes and dtypes of ``template``.
-
-        Returns ``(state, meta)``; ``state`` has the same pytree type as ``template`` and leaves of the template's
-        kind (jax.Array with the template leaf's sharding / numpy array / python scalar).
-        """
+    def _resolve_step(self, step: int | None) -> int:
+        """``step`` (default: the latest), checked to be a committed step directory."""
         if step is None:
             if not os.path.isdir(self.directory):
                 raise CheckpointError(f"no checkpoint in {self.directory} (directory does not exist)")
@@ -384,21 +356,45 @@ class Checkpointer:
             if step is None:
                 raise CheckpointError(f"no checkpoint in {self.directory} (no committed step directory)")
         step = int(step)
-        d = self._step_dir(step)
-        if not os.path.isdir(d):
+        if not os.path.isdir(self._step_dir(step)):
             if not os.path.isdir(self.directory):
                 raise CheckpointError(f"no checkpoint in {self.directory} (directory does not exist; step {step})")
             raise CheckpointError(
                 f"no checkpoint in {self.directory} for step {step} (available steps: {self.all_steps()})"
             )
+        return step
 
-        manifest = self._load_manifest(step)
-        self._verify_files(step, manifest)
+    def _read_meta_file(self, step: int) -> dict:
         try:
-            with open(os.path.join(d, _META), encoding="utf-8") as f:
-                meta = json.load(f)
+            with open(os.path.join(self._step_dir(step), _META), encoding="utf-8") as f:
+                return json.load(f)
         except (OSError, ValueError) as e:
             raise self._err(step, f"corrupt: unreadable {_META} ({e})") from e
+
+    def read_meta(self, step: int | None = None) -> dict:
+        """The meta dict of checkpoint ``step`` (default: latest) without reading its arrays: for deciding whether to
+        resume before building the template. The manifest and meta.json are verified; ``restore`` verifies the rest."""
+        step = self._resolve_step(step)
+        manifest = self._load_manifest(step)
+        info = (manifest.get("files") or {}).get(_META)
+        p = os.path.join(self._step_dir(step), _META)
+        if not isinstance(info, dict) or not os.path.isfile(p):
+            raise self._err(step, f"corrupt: {_META} is missing")
+        if os.path.getsize(p) != info.get("size") or _sha256(p) != info.get("sha256"):
+            raise self._err(step, f"corrupt: checksum mismatch in file {_META}")
+        return self._read_meta_file(step)
+
+    def restore(self, template, step: int | None = None) -> tuple[Any, dict]:
+        """Restore checkpoint ``step`` (default: latest) into the pytree structure, shapes and dtypes of ``template``.
+
+        Returns ``(state, meta)``; ``state`` has the same pytree type as ``template`` and leaves of the template's
+        kind (jax.Array with the template leaf's sharding / numpy array / python scalar).
+        """
+        step = self._resolve_step(step)
+        d = self._step_dir(step)
+        manifest = self._load_manifest(step)
+        self._verify_files(step, manifest)
+        meta = self._read_meta_file(step)
 
         # compatibility with the template: structure first, then shapes/dtypes
         t_paths, t_leaves, t_treedef = _flatten(template)

@@ -301,7 +301,7 @@ def run(cfg: dict) -> dict:
     run_dir = cfg["run_dir"]
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
     fingerprint = {"env": cfg["env"], "rae": cfg["rae"], "num_envs": num_envs, "seed": int(cfg["seed"])}
-    check_resumable(ckpt, cfg, fingerprint, RAEError)  # a refused resume leaves the run directory as it was
+    resume_step = check_resumable(ckpt, cfg, fingerprint, RAEError)  # a refusal leaves the run dir as it was
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "config.json"), "w") as f:
         json.dump(cfg, f, indent=1, default=str)
@@ -309,7 +309,7 @@ def run(cfg: dict) -> dict:
     epoch_fn = jax.jit(make_epoch(venv, rcfg, n_stack, policy), donate_argnums=0)
     carry = jax.jit(lambda k: init_carry(venv, rcfg, k))(jax.random.PRNGKey(int(cfg["seed"])))
     es = cfg["early_stopping"]
-    carry, _, epoch, stopper = start_or_resume(ckpt, carry, cfg, fingerprint, RAEError)
+    carry, _, epoch, stopper = start_or_resume(ckpt, carry, cfg, resume_step)
 
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
     testset = evaluate.load_or_make_testset(env_name, cfg.get("testset_dir", "runs/testsets"),

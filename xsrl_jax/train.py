@@ -107,15 +107,14 @@ def check_resumable(ckpt: Checkpointer, cfg: dict, fingerprint: dict, error_cls=
     return step
 
 
-def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, fingerprint: dict, error_cls=RuntimeError):
-    """A fresh start, or (``resume=true``) the last checkpoint of ``ckpt`` if it was made with ``fingerprint``
-    (the checks of ``check_resumable``).
+def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, step: int | None):
+    """A fresh start (``step`` None), or checkpoint ``step`` of ``ckpt``: ``step`` is what ``check_resumable``
+    returned, before ``carry`` (the template) was built.
 
     Returns (carry, meta or None, epoch, early stopper)."""
     es = cfg["early_stopping"]
     stopper = EarlyStopping(window=es["window"], patience=es["patience"], min_epochs=es["min_epochs"],
                             rel_tol=es["rel_tol"])
-    step = check_resumable(ckpt, cfg, fingerprint, error_cls)
     if step is None:
         if cfg.get("resume", False):
             print(f"resume=true but {ckpt.directory} has no checkpoint yet: starting from scratch")
@@ -147,7 +146,7 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
     run_dir = cfg["run_dir"]
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
     fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": num_envs, "seed": int(cfg["seed"])}
-    check_resumable(ckpt, cfg, fingerprint, TrainingError)  # a refused resume leaves the run directory as it was
+    resume_step = check_resumable(ckpt, cfg, fingerprint, TrainingError)  # a refusal leaves the run dir as it was
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "config.json"), "w") as f:
         json.dump(cfg, f, indent=1, default=str)
@@ -166,7 +165,7 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
             epoch_fn = parallel.jit_epoch(xsrl.make_epoch(venv, xcfg, spec), carry, mesh, num_envs)
         else:
             epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
-    carry, meta, epoch, stopper = start_or_resume(ckpt, carry, cfg, fingerprint, TrainingError)
+    carry, meta, epoch, stopper = start_or_resume(ckpt, carry, cfg, resume_step)
     end_detection = None  # maze: when an agent first crossed the end-of-maze line (Figure 6)
     if meta is not None:
         end_detection = meta.get("end_detection")
