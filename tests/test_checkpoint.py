@@ -131,6 +131,31 @@ def test_round_trip_bit_identical_and_resume_continues(tmp_path):
     assert_bit_identical(train_step(train_step(state)), train_step(train_step(restored)))
 
 
+def test_restored_leaves_are_committed_as_the_template_so_jit_does_not_recompile(tmp_path):
+    """A jit's outputs from uncommitted inputs are uncommitted, and whether an argument is committed is part of a
+    jitted function's cache key: a resumed run must hit the compiled epoch of the uninterrupted one."""
+    def init(seed):
+        st = make_state(seed)
+        return {"params": st.params, "opt_state": st.opt_state, "key": st.key, "typed_key": st.typed_key,
+                "updates": st.updates}
+
+    state = jax.jit(init, static_argnums=0)(0)
+    step = jax.jit(lambda st: {**st, "key": jax.random.split(st["key"])[0], "updates": st["updates"] + 1,
+                               "typed_key": jax.random.split(st["typed_key"])[0]})
+    ck = Checkpointer(str(tmp_path))
+    ck.save(1, step(state), {})
+    restored, _ = ck.restore(state)
+    committed = lambda t: [x.committed for x in jax.tree.leaves(t)]  # noqa: E731
+    assert committed(restored) == committed(state) and not any(committed(state))
+    step(step(state))
+    step(restored)
+    assert step._cache_size() == 1
+    assert jax.dtypes.issubdtype(restored["typed_key"].dtype, jax.dtypes.prng_key)
+    assert_bit_identical(step(state), restored)
+    placed = jax.device_put(state, jax.devices()[0])  # a committed template restores committed
+    assert all(committed(ck.restore(placed)[0]))
+
+
 def test_python_scalar_vs_array_counter(tmp_path):
     """A counter saved as a jax array restores into a python-int template leaf (and vice versa)."""
     ck = Checkpointer(str(tmp_path))

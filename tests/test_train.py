@@ -45,15 +45,13 @@ def _config(run_dir, overrides):
 def _leaves(run_dir, epoch):
     cfg = json.load(open(os.path.join(run_dir, "config.json")))
     xcfg = train.algo_config(cfg["algo"], cfg["num_envs"])
-    venv = train.make_env(cfg["env"], cfg["num_envs"])
-    from xsrl_jax import xsrl
-
-    spec = xsrl.Spec(venv.config.n_stack, venv.action_size)
-    if isinstance(venv, host.HostEnv):
-        template = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
+    if cfg["env"]["name"] in host.HOST_ENVS:
+        venv = train.make_env(cfg["env"], cfg["num_envs"])
+        template = host.init_carry(venv, xcfg, xsrl.Spec(venv.config.n_stack, venv.action_size),
+                                   jax.random.PRNGKey(0))
         venv.close()
     else:
-        template = xsrl.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
+        template = train.programs(cfg["env"], xcfg).init(jax.random.PRNGKey(0))
     carry, _ = Checkpointer(os.path.join(run_dir, "checkpoints")).restore(template, step=epoch)
     return [np.asarray(x) for x in jax.tree.leaves(carry)]
 
@@ -116,6 +114,26 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
     la = [m["train/loss_next_obs"] for m in read_metrics(str(full))]
     lb = [m["train/loss_next_obs"] for m in read_metrics(str(killed))]
     assert la == lb[:2]
+    # the in-process runs (uninterrupted, refused, resumed) traced and compiled the epoch once
+    progs = train.programs(_config(full, SMALL)["env"], train.algo_config(_config(full, SMALL)["algo"], 2))
+    assert progs.epoch._cache_size() == 1 and progs.init._cache_size() == 1
+
+
+def test_runs_of_one_config_share_their_programs():
+    env = {"name": "pendulum", "options": {}}
+    a = train.algo_config({"name": "xsrl", "state_dim": 20}, 2)
+    progs = train.programs(env, a)
+    same = train.algo_config({"state_dim": 20, "name": "xsrl"}, 2)  # equal configs, other objects and key order
+    assert train.programs({"options": {}, "name": "pendulum"}, same) is progs
+    assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 21}, 2)) is not progs
+    assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 20}, 4)) is not progs
+    assert train.programs({"name": "pendulum", "options": {"n_stack": 2}}, a) is not progs
+    for n in range(train.PROGRAMS_KEPT):  # the oldest configs are dropped
+        train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
+    assert train.programs(env, a) is not progs
+    assert len(train._PROGRAMS) == train.PROGRAMS_KEPT
+    with pytest.raises(ValueError, match="unknown env 'hopper'"):
+        train.programs({"name": "hopper"}, a)
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
@@ -124,12 +142,8 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     train.run(cfg)
     # poison the saved omega so that the next epoch's loss is NaN
     ck = Checkpointer(str(run_dir / "checkpoints"))
-    from xsrl_jax import xsrl
-
     xcfg = train.algo_config(cfg["algo"], cfg["num_envs"])
-    venv = train.make_env(cfg["env"], cfg["num_envs"])
-    spec = xsrl.Spec(venv.config.n_stack, venv.action_size)
-    carry, meta = ck.restore(xsrl.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0)))
+    carry, meta = ck.restore(train.programs(cfg["env"], xcfg).init(jax.random.PRNGKey(0)))
     omega = jax.tree.map(lambda x: x * np.nan, carry.xsrl.omega)
     ck.save(1, carry.replace(xsrl=carry.xsrl.replace(omega=omega)), meta)
     with pytest.raises(train.TrainingError, match=r"NaN.*last good checkpoint \(epoch 1\)"):

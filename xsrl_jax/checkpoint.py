@@ -174,6 +174,13 @@ def _pid_alive(pid: int) -> bool:
 # ----------------------------------------------------------------------------- checkpointer
 
 
+def _uncommitted(x: jax.Array) -> jax.Array:
+    """``x`` on the default device, not committed to it (typed PRNG keys stay keys)."""
+    if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+        return jax.random.wrap_key_data(np.asarray(jax.random.key_data(x)), impl=jax.random.key_impl(x))
+    return jax.device_put(np.asarray(x))
+
+
 class Checkpointer:
     """Synchronous, atomic Orbax checkpoints of a pytree + JSON meta, keeping the ``max_to_keep`` latest steps."""
 
@@ -482,9 +489,13 @@ class Checkpointer:
             return np.asarray(x, dtype=t.dtype)[()]
         if isinstance(t, np.ndarray):
             return np.asarray(x, dtype=t.dtype)
-        if isinstance(x, jax.Array):
-            return x
-        return jax.device_put(np.asarray(x, dtype=t.dtype), t.sharding)
+        if not isinstance(x, jax.Array):
+            x = jax.device_put(np.asarray(x, dtype=t.dtype), t.sharding)
+        if x.committed and not t.committed:
+            # as the template: a jitted function's cache key holds whether each argument is committed to its device,
+            # and a jit's outputs computed from uncommitted inputs are not; a committed restore would recompile it
+            return _uncommitted(x)
+        return x
 
     # -- misc
     def close(self) -> None:

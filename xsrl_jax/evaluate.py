@@ -120,8 +120,12 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None)
 def jit_on_testset(fn: Callable, testset: dict, keys: tuple[str, ...] = ("observations", "actions")) -> Callable:
     """``jax.jit(fn)`` called as ``fn(*args, arrays)`` with the test set's ``keys`` as an argument: a closed-over
     array would be a constant of the program, which XLA constant-folds through at compile time."""
+    return bind_testset(jax.jit(fn), testset, keys)
+
+
+def bind_testset(jitted: Callable, testset: dict, keys: tuple[str, ...] = ("observations", "actions")) -> Callable:
+    """``lambda *args: jitted(*args, arrays)``, the test set's ``keys`` as device arrays (see ``jit_on_testset``)."""
     arrays = {k: jnp.asarray(testset[k]) for k in keys}
-    jitted = jax.jit(fn)
     return lambda *args: jitted(*args, arrays)
 
 

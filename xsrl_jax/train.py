@@ -8,13 +8,14 @@ TensorBoard events and ``metrics.jsonl``, reconstructions and policy videos, Orb
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import logging
 import math
 import os
 import time
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -124,6 +125,47 @@ def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, step: int | None):
 
 
 # --------------------------------------------------------------------------------------------------------- run
+@dataclasses.dataclass(frozen=True)
+class Programs:
+    """A JAX env and the jitted programs of a run on it: ``init(key) -> carry``, ``epoch(carry) -> (carry, logs)``
+    (one device, the carry donated) and ``error(phi, omega, testset arrays)`` (spec 3.9)."""
+
+    venv: Any
+    init: Callable
+    epoch: Callable
+    error: Callable
+
+
+_PROGRAMS: collections.OrderedDict = collections.OrderedDict()
+PROGRAMS_KEPT = 4  # configs whose programs a process keeps (compiled code of a few MB each on the CPU)
+
+
+def programs(env_cfg: dict, xcfg: xsrl.XSRLConfig) -> Programs:
+    """The env and jitted programs of a JAX-env config, built once per process: another run of the same env and algo
+    config (another seed, a resume, the next job of a Hydra multirun or of ``scripts/figure6.py``, the next test)
+    reuses their traces and compiled code; tracing them again costs tens of seconds on a CPU (MJX's physics alone
+    several). The seed is an argument of ``init``, not part of the key. The last ``PROGRAMS_KEPT`` configs are kept."""
+    key = (json.dumps(env_cfg, sort_keys=True, default=str), xcfg)
+    if key in _PROGRAMS:
+        _PROGRAMS.move_to_end(key)
+        return _PROGRAMS[key]
+    venv = make_env(env_cfg, xcfg.num_envs)
+    if isinstance(venv, host.HostEnv):
+        venv.close()
+        raise ValueError(f"env {env_cfg['name']!r} steps on the host: it has no jitted programs")
+    spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
+    nets = xsrl.make_nets(xcfg, spec)
+    progs = Programs(
+        venv=venv,
+        init=jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k)),
+        epoch=jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0),
+        error=jax.jit(lambda phi, omega, ts: evaluate.next_frame_error(nets, phi, omega, ts, spec.n_stack)))
+    _PROGRAMS[key] = progs
+    while len(_PROGRAMS) > PROGRAMS_KEPT:
+        _PROGRAMS.popitem(last=False)
+    return progs
+
+
 def run(cfg: dict) -> dict:
     """Trains from a plain config dict (the resolved Hydra config); returns the summary."""
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):  # Orbax logs every save at INFO
@@ -131,15 +173,17 @@ def run(cfg: dict) -> dict:
     compile_cache.enable(cfg.get("compile_cache"))
     num_envs = int(cfg["num_envs"])
     xcfg = algo_config(cfg["algo"], num_envs)  # before any compile: bad keys fail here
-    venv = make_env(cfg["env"], num_envs, int(cfg["seed"]))
-    try:
-        return _run(cfg, xcfg, venv)
-    finally:
-        if isinstance(venv, host.HostEnv):
+    if cfg["env"]["name"] in host.HOST_ENVS:
+        venv = make_env(cfg["env"], num_envs, int(cfg["seed"]))
+        try:
+            return _run(cfg, xcfg, venv, None)
+        finally:
             venv.close()
+    progs = programs(cfg["env"], xcfg)
+    return _run(cfg, xcfg, progs.venv, progs)
 
 
-def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
+def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict:
     num_envs = int(cfg["num_envs"])
     on_host = isinstance(venv, host.HostEnv)
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
@@ -157,14 +201,14 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
         epoch_fn = host.make_epoch(venv, xcfg, spec)
         carry = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(int(cfg["seed"])))
     else:
-        carry = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))
+        carry = progs.init(jax.random.PRNGKey(int(cfg["seed"])))
         devices = parallel.resolve_devices(cfg.get("devices", 1), num_envs)
         if len(devices) > 1:  # agents split over the devices, gradients all-reduced inside the jitted epoch
             mesh = parallel.make_mesh(devices)
             carry = parallel.shard(carry, mesh, num_envs)
             epoch_fn = parallel.jit_epoch(xsrl.make_epoch(venv, xcfg, spec), carry, mesh, num_envs)
         else:
-            epoch_fn = jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0)
+            epoch_fn = progs.epoch
     carry, meta, epoch, stopper = start_or_resume(ckpt, carry, cfg, resume_step)
     end_detection = None  # maze: when an agent first crossed the end-of-maze line (Figure 6)
     if meta is not None:
@@ -180,9 +224,9 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv) -> dict:
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
     ts_name, ts_options = venv.testset if on_host else (cfg["env"]["name"], dict(cfg["env"].get("options") or {}))
     testset = evaluate.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
-    eval_fn = evaluate.jit_on_testset(
-        lambda phi, omega, ts: evaluate.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega, ts, spec.n_stack),
-        testset)
+    error = progs.error if progs is not None else jax.jit(
+        lambda phi, omega, ts: evaluate.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega, ts, spec.n_stack))
+    eval_fn = evaluate.bind_testset(error, testset)
     steps_per_epoch = xcfg.epoch_steps
     max_steps = int(cfg.get("max_steps", 0)) or None
     max_epochs = int(cfg["max_epochs"])
