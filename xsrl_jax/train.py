@@ -391,7 +391,7 @@ _ROLLOUTS: dict = {}
 
 
 def _rollout_frames(env, xcfg, spec, steps):
-    key = (id(env), steps)
+    key = (id(env), xcfg, steps)  # the jitted rollout holds env: its id is not reused while it is kept
     if key not in _ROLLOUTS:
         nets = xsrl.make_nets(xcfg, spec)
         one = xsrl.XSRLConfig(**{**dataclasses.asdict(xcfg), "num_envs": xcfg.n_policies,
