@@ -39,11 +39,10 @@ def main(argv: list[str] | None = None) -> dict:
     shutil.rmtree(args.out, ignore_errors=True)
     base = [sys.executable, "-m", "xsrl_jax.train", f"env={args.env}", f"run_dir={args.out}",
             f"testset_dir={args.out}_testsets", *SMALL]
-    env = {**os.environ, "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
     walls = []
     for extra in ([f"max_epochs={args.first}"], [f"max_epochs={args.epochs}", "resume=true"]):
         t0 = time.perf_counter()
-        r = subprocess.run(base + extra, cwd=args.root, env=env, capture_output=True, text=True)
+        r = subprocess.run(base + extra, cwd=args.root, capture_output=True, text=True)
         walls.append(time.perf_counter() - t0)
         if r.returncode:
             raise SystemExit(f"{' '.join(base + extra)} failed:\n{r.stderr[-3000:]}")
