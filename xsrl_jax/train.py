@@ -387,7 +387,7 @@ def _policy_video(venv, carry: xsrl.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spe
     return np.asarray(frames)
 
 
-_ROLLOUTS: dict = {}
+_ROLLOUTS: collections.OrderedDict = collections.OrderedDict()  # the last PROGRAMS_KEPT configs' rollouts
 
 
 def _rollout_frames(env, xcfg, spec, steps):
@@ -414,6 +414,9 @@ def _rollout_frames(env, xcfg, spec, steps):
             return jax.lax.scan(body, (es, s), jax.random.split(k2, steps))[1]
 
         _ROLLOUTS[key] = rollout
+        while len(_ROLLOUTS) > PROGRAMS_KEPT:
+            _ROLLOUTS.popitem(last=False)
+    _ROLLOUTS.move_to_end(key)
     return _ROLLOUTS[key]
 
 
