@@ -131,7 +131,7 @@ def test_runs_of_one_config_share_their_programs():
     for n in range(train.PROGRAMS_KEPT):  # the oldest configs are dropped
         train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
     assert train.programs(env, a) is not progs
-    assert len(train._PROGRAMS) == train.PROGRAMS_KEPT
+    assert train._programs.cache_info().currsize == train.PROGRAMS_KEPT
     with pytest.raises(ValueError, match="unknown env 'hopper'"):
         train.programs({"name": "hopper"}, a)
 

@@ -8,8 +8,8 @@ TensorBoard events and ``metrics.jsonl``, reconstructions and policy videos, Orb
 
 from __future__ import annotations
 
-import collections
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -136,7 +136,6 @@ class Programs:
     error: Callable
 
 
-_PROGRAMS: collections.OrderedDict = collections.OrderedDict()
 PROGRAMS_KEPT = 4  # configs whose programs a process keeps (compiled code of a few MB each on the CPU)
 
 
@@ -145,25 +144,23 @@ def programs(env_cfg: dict, xcfg: xsrl.XSRLConfig) -> Programs:
     config (another seed, a resume, the next job of a Hydra multirun or of ``scripts/figure6.py``, the next test)
     reuses their traces and compiled code; tracing them again costs tens of seconds on a CPU (MJX's physics alone
     several). The seed is an argument of ``init``, not part of the key. The last ``PROGRAMS_KEPT`` configs are kept."""
-    key = (json.dumps(env_cfg, sort_keys=True, default=str), xcfg)
-    if key in _PROGRAMS:
-        _PROGRAMS.move_to_end(key)
-        return _PROGRAMS[key]
+    return _programs(json.dumps(env_cfg, sort_keys=True, default=str), xcfg)
+
+
+@functools.lru_cache(maxsize=PROGRAMS_KEPT)
+def _programs(env_json: str, xcfg: xsrl.XSRLConfig) -> Programs:
+    env_cfg = json.loads(env_json)
     venv = make_env(env_cfg, xcfg.num_envs)
     if isinstance(venv, host.HostEnv):
         venv.close()
         raise ValueError(f"env {env_cfg['name']!r} steps on the host: it has no jitted programs")
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
     nets = xsrl.make_nets(xcfg, spec)
-    progs = Programs(
+    return Programs(
         venv=venv,
         init=jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k)),
         epoch=jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0),
         error=jax.jit(lambda phi, omega, ts: evaluate.next_frame_error(nets, phi, omega, ts, spec.n_stack)))
-    _PROGRAMS[key] = progs
-    while len(_PROGRAMS) > PROGRAMS_KEPT:
-        _PROGRAMS.popitem(last=False)
-    return progs
 
 
 def run(cfg: dict) -> dict:
@@ -387,37 +384,29 @@ def _policy_video(venv, carry: xsrl.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spe
     return np.asarray(frames)
 
 
-_ROLLOUTS: collections.OrderedDict = collections.OrderedDict()  # the last PROGRAMS_KEPT configs' rollouts
-
-
+@functools.lru_cache(maxsize=PROGRAMS_KEPT)
 def _rollout_frames(env, xcfg, spec, steps):
-    key = (id(env), xcfg, steps)  # the jitted rollout holds env: its id is not reused while it is kept
-    if key not in _ROLLOUTS:
-        nets = xsrl.make_nets(xcfg, spec)
-        one = xsrl.XSRLConfig(**{**dataclasses.asdict(xcfg), "num_envs": xcfg.n_policies,
-                                 "pi_batch_size": xcfg.n_policies, "epoch_steps": xcfg.pi_update})
+    nets = xsrl.make_nets(xcfg, spec)
+    one = xsrl.XSRLConfig(**{**dataclasses.asdict(xcfg), "num_envs": xcfg.n_policies,
+                             "pi_batch_size": xcfg.n_policies, "epoch_steps": xcfg.pi_update})
 
-        @jax.jit
-        def rollout(st, key):
-            k0, k1, k2 = jax.random.split(key, 3)
-            es = jax.vmap(env.reset)(jax.random.split(k0, one.num_envs))
-            s = xsrl.reset_state(nets, one, st.phi, xsrl.pixels_to_input(es.obs["pixels"]), k1, spec.action_dim)
+    @jax.jit
+    def rollout(st, key):
+        k0, k1, k2 = jax.random.split(key, 3)
+        es = jax.vmap(env.reset)(jax.random.split(k0, one.num_envs))
+        s = xsrl.reset_state(nets, one, st.phi, xsrl.pixels_to_input(es.obs["pixels"]), k1, spec.action_dim)
 
-            def body(c, k):
-                es, s = c
-                a, _ = xsrl.act(nets, one, st, s, k, spec.action_dim)
-                o = xsrl.pixels_to_input(es.obs["pixels"])
-                es2 = jax.vmap(env.step)(es, a)
-                s2 = xsrl.phi_apply(nets, st.phi, o, s, a)
-                return (es2, s2), es2.obs["pixels"][0, -3:].transpose(1, 2, 0)
+        def body(c, k):
+            es, s = c
+            a, _ = xsrl.act(nets, one, st, s, k, spec.action_dim)
+            o = xsrl.pixels_to_input(es.obs["pixels"])
+            es2 = jax.vmap(env.step)(es, a)
+            s2 = xsrl.phi_apply(nets, st.phi, o, s, a)
+            return (es2, s2), es2.obs["pixels"][0, -3:].transpose(1, 2, 0)
 
-            return jax.lax.scan(body, (es, s), jax.random.split(k2, steps))[1]
+        return jax.lax.scan(body, (es, s), jax.random.split(k2, steps))[1]
 
-        _ROLLOUTS[key] = rollout
-        while len(_ROLLOUTS) > PROGRAMS_KEPT:
-            _ROLLOUTS.popitem(last=False)
-    _ROLLOUTS.move_to_end(key)
-    return _ROLLOUTS[key]
+    return rollout
 
 
 def main() -> None:
