@@ -1,10 +1,12 @@
-"""Test set-up: CPU only, and a persistent XLA compilation cache so that the same programs (an env step, an XSRL
-epoch) compile once per test session even when built again by another test or a subprocess."""
+"""Test set-up: CPU only, a persistent XLA compilation cache so that the same programs (an env step, an XSRL
+epoch) compile once per test session even when built again by another test or a subprocess, and one directory of
+test datasets per test session (``TESTSETS``), shared by its tests, its subprocesses and its xdist workers."""
 
 from __future__ import annotations
 
 import os
 import tempfile
+import uuid
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "xsrl_jax_xla_cache"))
@@ -16,3 +18,9 @@ import jax  # noqa: E402
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_configure(config):
+    # set before xdist starts its workers, which inherit it; a worker started otherwise takes the run's uid
+    uid = getattr(config, "workerinput", {}).get("testrunuid") or uuid.uuid4().hex
+    os.environ.setdefault("XSRL_TEST_TESTSETS", os.path.join(tempfile.gettempdir(), f"xsrl_jax_testsets_{uid}"))

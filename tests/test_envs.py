@@ -178,7 +178,8 @@ def test_bad_inputs_name_the_value_and_the_choices(c):
     with pytest.raises(ValueError, match=r"must lie in \[-1, 1\].*2\.0"):
         c.env.check_action(np.full(n, 2.0, np.float32))
     with pytest.raises(Exception, match=r"must lie in \[-1, 1\]"):  # inside jit: raised by a host callback
-        jax.block_until_ready(c.step(s, jnp.full(n, 1.5)))
+        # float32, not jnp.full's weak type: a weak-typed argument is another signature, i.e. another compile
+        jax.block_until_ready(c.step(s, jnp.full(n, 1.5, jnp.float32)))
     with pytest.raises(ValueError, match=r"shape \(3, \d\); expected \(2, \d\)"):
         c.vec_step(c.vec_reset(jax.random.PRNGKey(0)), jnp.zeros((3, n)))
 

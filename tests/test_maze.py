@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import jax
@@ -191,7 +192,7 @@ def test_training_records_the_end_of_maze_crossing(tmp_path):
                                                "rel_tol": 1e-4},
            "eval_every": 0, "recon_every": 0, "video_every": 0, "video_steps": 10, "visit_every": 1,
            "stop_at_end": True, "tensorboard": False, "progress": False, "checkpoint_keep": 1,
-           "testset_dir": str(tmp_path / "testsets"),
+           "testset_dir": os.environ["XSRL_TEST_TESTSETS"],
            "env": {"name": "maze", "options": {"start_pos": [5.2, 0.75]}},  # 0.03 m before the end line
            "algo": {"name": "xsrl_random", "pi_batch_size": 2, "min_pi_update": 16, "epoch_steps": 32}}
     summary = train.run(cfg)

@@ -95,7 +95,7 @@ def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
     run_dir = tmp_path / "pendulum_rae_explor_s0"
     cmd = [sys.executable, "-m", "xsrl_jax.rae", "env=pendulum", "rae_preset=quick", "num_envs=2", "max_epochs=1",
            "rae.epoch_steps=24", "rae.explor=true", f"rae.explor_policy={policy_dir}", f"run_dir={run_dir}",
-           f"testset_dir={tmp_path}/testsets", "progress=false", "tensorboard=false"]
+           f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}", "progress=false", "tensorboard=false"]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     summary = json.load(open(run_dir / "summary.json"))

@@ -18,14 +18,14 @@ from xsrl_jax.checkpoint import Checkpointer, CheckpointError
 from xsrl_jax.logging import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
 # a small XSRL: 2 agents (one per policy), 64-step epochs, policy updates every 32 steps
 SMALL = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=64", "video_every=0",
          "progress=false", "tensorboard=false"]
 
 
 def _cli(args, run_dir, check=True, timeout=900):
-    cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={run_dir}", f"testset_dir={run_dir}/../testsets",
-           *args]
+    cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *args]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     if check and p.returncode != 0:
         raise AssertionError(f"{cmd} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
@@ -38,7 +38,7 @@ def _config(run_dir, overrides):
     from omegaconf import OmegaConf
 
     with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
-        cfg = compose("config", overrides=[f"run_dir={run_dir}", f"testset_dir={run_dir}/../testsets", *overrides])
+        cfg = compose("config", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
     return OmegaConf.to_container(cfg, resolve=True)
 
 
@@ -86,7 +86,7 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
     summary = train.run(_config(full, SMALL + ["max_epochs=2"]))
     assert summary["epochs"] == 2
     # the same run again, killed (SIGKILL) once its first checkpoint is written, then resumed
-    cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={killed}", f"testset_dir={tmp_path}/testsets",
+    cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={killed}", f"testset_dir={TESTSETS}",
            *SMALL, "max_epochs=4"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ck = killed / "checkpoints"
@@ -119,23 +119,6 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
     assert progs.epoch._cache_size() == 1 and progs.init._cache_size() == 1
 
 
-def test_runs_of_one_config_share_their_programs():
-    env = {"name": "pendulum", "options": {}}
-    a = train.algo_config({"name": "xsrl", "state_dim": 20}, 2)
-    progs = train.programs(env, a)
-    same = train.algo_config({"state_dim": 20, "name": "xsrl"}, 2)  # equal configs, other objects and key order
-    assert train.programs({"options": {}, "name": "pendulum"}, same) is progs
-    assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 21}, 2)) is not progs
-    assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 20}, 4)) is not progs
-    assert train.programs({"name": "pendulum", "options": {"n_stack": 2}}, a) is not progs
-    for n in range(train.PROGRAMS_KEPT):  # the oldest configs are dropped
-        train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
-    assert train.programs(env, a) is not progs
-    assert train._programs.cache_info().currsize == train.PROGRAMS_KEPT
-    with pytest.raises(ValueError, match="unknown env 'hopper'"):
-        train.programs({"name": "hopper"}, a)
-
-
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     run_dir = tmp_path / "nan"
     cfg = _config(run_dir, SMALL + ["max_epochs=1"])
@@ -166,3 +149,21 @@ def test_bad_configs_fail_before_compiling(tmp_path):
         train.make_env({"name": "pendulum", "options": {"substep": 2}}, 2)
     with pytest.raises(FileNotFoundError, match="not an XSRL run directory"):
         evaluate.evaluate_run(str(tmp_path / "nowhere"))
+
+
+def test_runs_of_one_config_share_their_programs():
+    """(Last in the file: it pushes the SMALL config's programs out of the LRU, which the tests above share.)"""
+    env = {"name": "pendulum", "options": {}}
+    a = train.algo_config({"name": "xsrl", "state_dim": 20}, 2)
+    progs = train.programs(env, a)
+    same = train.algo_config({"state_dim": 20, "name": "xsrl"}, 2)  # equal configs, other objects and key order
+    assert train.programs({"options": {}, "name": "pendulum"}, same) is progs
+    assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 21}, 2)) is not progs
+    assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 20}, 4)) is not progs
+    assert train.programs({"name": "pendulum", "options": {"n_stack": 2}}, a) is not progs
+    for n in range(train.PROGRAMS_KEPT):  # the oldest configs are dropped
+        train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
+    assert train.programs(env, a) is not progs
+    assert train._programs.cache_info().currsize == train.PROGRAMS_KEPT
+    with pytest.raises(ValueError, match="unknown env 'hopper'"):
+        train.programs({"name": "hopper"}, a)

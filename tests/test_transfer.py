@@ -39,7 +39,8 @@ def xsrl_run(tmp_path_factory):
     """One epoch of the small XSRL on the pendulum (the CLI of xsrl_jax.train)."""
     d = tmp_path_factory.mktemp("srl")
     run_dir = d / "pendulum_xsrl_s0"
-    _run(["-m", "xsrl_jax.train", f"run_dir={run_dir}", f"testset_dir={d}/testsets", *SMALL, "max_epochs=1"])
+    _run(["-m", "xsrl_jax.train", f"run_dir={run_dir}", f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}", *SMALL,
+          "max_epochs=1"])
     return str(run_dir)
 
 

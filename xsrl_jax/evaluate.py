@@ -11,6 +11,7 @@ energy-pumping controller from a task-mode start, the cheetah runs a sinusoidal 
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import sys
@@ -80,12 +81,16 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
     decisions = decisions or DECISIONS.get(name, TESTSET_DECISIONS)
     options = {k: v for k, v in (options or {}).items() if k not in NOT_IN_TESTSET}
     options.update(srl_horizon=decisions + 1, task_horizon=decisions + 1)  # one episode holds the whole path
-    env = envs_mjx.make(name, mode=mode, **options)
+    # the actions are checked here, on the host: a range check inside jit is a host callback, and JAX's persistent
+    # cache keeps no program with one, so every process would compile this step again
+    env = envs_mjx.make(name, mode=mode, check_actions=False, **options)
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(jax.random.PRNGKey(seed))
     obs, acts, meas = [np.asarray(state.obs["pixels"])], [], [np.asarray(state.obs["ground_truth"])]
     for t in range(decisions):
-        a = policy(np.asarray(state.obs["ground_truth"]), t)
+        a = np.asarray(policy(np.asarray(state.obs["ground_truth"]), t), np.float32)
+        if not np.all(np.abs(a) <= 1.0):  # also NaN
+            raise RuntimeError(f"test-set script of {name} gave an action outside [-1, 1] at decision {t}: {a}")
         state = step(state, jnp.asarray(a))
         if bool(state.done):
             raise RuntimeError(f"test-set trajectory of {name} ended early at decision {t + 1}")
@@ -104,11 +109,19 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None)
     tag = "" if not options else "_" + "_".join(f"{k}{v}" for k, v in sorted(options.items()))
     path = os.path.join(directory, f"testset_{name}{tag}.npz")
     if not os.path.exists(path):
-        data = make_testset(name, options)
         os.makedirs(directory, exist_ok=True)
-        tmp = path + ".tmp.npz"
-        np.savez_compressed(tmp, **data)
-        os.replace(tmp, path)
+        # runs started together (reproduce.py --parallel, two test workers) share the directory: the first makes
+        # the file under an exclusive lock, the others wait for it and load it
+        with open(path + ".lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                if not os.path.exists(path):
+                    data = make_testset(name, options)
+                    tmp = f"{path}.{os.getpid()}.tmp.npz"
+                    np.savez_compressed(tmp, **data)
+                    os.replace(tmp, path)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
     with np.load(path) as f:
         data = {k: f[k] for k in f.files}
     if str(data["env"]) != name or data["observations"].ndim != 4:
