@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
+from envs_mjx.base import _check_range as check_range
 
 TESTSET_DECISIONS = 100
 TESTSET_SEED = 115  # spec 8: the original's seed_testDataset
@@ -89,8 +90,7 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
     obs, acts, meas = [np.asarray(state.obs["pixels"])], [], [np.asarray(state.obs["ground_truth"])]
     for t in range(decisions):
         a = np.asarray(policy(np.asarray(state.obs["ground_truth"]), t), np.float32)
-        if not np.all(np.abs(a) <= 1.0):  # also NaN
-            raise RuntimeError(f"test-set script of {name} gave an action outside [-1, 1] at decision {t}: {a}")
+        check_range(a)
         state = step(state, jnp.asarray(a))
         if bool(state.done):
             raise RuntimeError(f"test-set trajectory of {name} ended early at decision {t + 1}")
@@ -112,16 +112,13 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None)
         os.makedirs(directory, exist_ok=True)
         # runs started together (reproduce.py --parallel, two test workers) share the directory: the first makes
         # the file under an exclusive lock, the others wait for it and load it
-        with open(path + ".lock", "a") as lock:
+        with open(path + ".lock", "a") as lock:  # closing it releases the lock
             fcntl.flock(lock, fcntl.LOCK_EX)
-            try:
-                if not os.path.exists(path):
-                    data = make_testset(name, options)
-                    tmp = f"{path}.{os.getpid()}.tmp.npz"
-                    np.savez_compressed(tmp, **data)
-                    os.replace(tmp, path)
-            finally:
-                fcntl.flock(lock, fcntl.LOCK_UN)
+            if not os.path.exists(path):
+                data = make_testset(name, options)
+                tmp = f"{path}.{os.getpid()}.tmp.npz"
+                np.savez_compressed(tmp, **data)
+                os.replace(tmp, path)
     with np.load(path) as f:
         data = {k: f[k] for k in f.files}
     if str(data["env"]) != name or data["observations"].ndim != 4:
