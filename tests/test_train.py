@@ -99,7 +99,7 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
     proc.wait()
     assert Checkpointer(str(ck)).latest_step() >= 1
     with monkeypatch.context() as m:  # refusals come from the checkpoint's meta, before anything is built
-        m.setattr(xsrl, "init_carry", _not_called)
+        m.setattr(train.Programs, "init", _not_called)  # also on the cached programs of the run above
         with pytest.raises(train.TrainingError, match="resume=true"):
             train.run(_config(killed, SMALL + ["max_epochs=2"]))
         with pytest.raises(CheckpointError, match="refusing to resume"):
@@ -116,7 +116,7 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
     assert la == lb[:2]
     # the in-process runs (uninterrupted, refused, resumed) traced and compiled the epoch once
     progs = train.programs(_config(full, SMALL)["env"], train.algo_config(_config(full, SMALL)["algo"], 2))
-    assert progs.epoch._cache_size() == 1 and progs.init._cache_size() == 1
+    assert progs.epoch._cache_size() == 1 and progs.learner._cache_size() == 1 and progs.start._cache_size() == 1
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
@@ -161,6 +161,13 @@ def test_runs_of_one_config_share_their_programs():
     assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 21}, 2)) is not progs
     assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 20}, 4)) is not progs
     assert train.programs({"name": "pendulum", "options": {"n_stack": 2}}, a) is not progs
+    # the learner's init (parameters, optimiser states) depends on the networks only: a config of other batch size
+    # and schedules lowers to the same program (one compile through the persistent cache), another state_dim not
+    key = jax.random.PRNGKey(0)
+    hlo = lambda n, **algo: train.programs(env, train.algo_config({"name": "xsrl", **algo}, n)).learner.lower(  # noqa
+        key).as_text()
+    assert hlo(4, state_dim=20, pi_batch_size=16, min_pi_update=128, epoch_steps=256) == hlo(2, state_dim=20) != \
+        hlo(2, state_dim=21)
     for n in range(train.PROGRAMS_KEPT):  # the oldest configs are dropped
         train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
     assert train.programs(env, a) is not progs

@@ -172,6 +172,10 @@ def _pid_alive(pid: int) -> bool:
 
 
 # ----------------------------------------------------------------------------- checkpointer
+def template(fn, *args):
+    """Zeros shaped as ``fn(*args)``'s output, found by tracing, without compiling or running it: a restore target
+    for :meth:`Checkpointer.restore` (e.g. ``template(lambda k: init_carry(env, cfg, spec, k), PRNGKey(0))``)."""
+    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *args))
 
 
 def _uncommitted(x: jax.Array) -> jax.Array:

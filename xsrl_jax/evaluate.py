@@ -165,7 +165,7 @@ def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array
 
 def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
     """Restores a run's checkpoint and computes its test-set error."""
-    from xsrl_jax import train, xsrl
+    from xsrl_jax import checkpoint, train, xsrl
     from xsrl_jax.checkpoint import Checkpointer
 
     cfg_path = os.path.join(run_dir, "config.json")
@@ -182,7 +182,7 @@ def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
         template = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
         (ts_name, ts_options), _ = venv.testset, venv.close()
     else:
-        template = jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k))(jax.random.PRNGKey(0))
+        template = checkpoint.template(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
         ts_name, ts_options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
     carry, meta = ckpt.restore(template, step=epoch)

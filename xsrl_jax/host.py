@@ -60,8 +60,7 @@ class HostEnv:
 def init_carry(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec, key: jax.Array) -> xsrl.Carry:
     """As :func:`xsrl_jax.xsrl.init_carry`, with the PyBullet envs reset (their seeds: run seed + i + 1)."""
     nets = xsrl.make_nets(cfg, spec)
-    k_init, _, k_s, k_run = jax.random.split(key, 4)
-    st = jax.jit(lambda k: xsrl.init(cfg, spec, k))(k_init)
+    st, (_, k_s, k_run) = jax.jit(lambda k: xsrl.init_learner(cfg, spec, k))(key)  # the JAX maze's program
     pixels = jnp.asarray(henv.vec.reset()["pixels"])
     s0 = jax.jit(lambda st, o, k: xsrl.reset_state(nets, cfg, st.phi, xsrl.pixels_to_input(o), k,
                                                     spec.action_dim))(st, pixels, k_s)

@@ -42,7 +42,7 @@ from envs_mjx.wrappers import staggered_horizons
 from xsrl_jax import compile_cache
 from xsrl_jax import networks as nw
 from xsrl_jax import xsrl
-from xsrl_jax.checkpoint import Checkpointer
+from xsrl_jax.checkpoint import Checkpointer, template
 
 IMAGE_PIXELS = 3 * 64 * 64  # spec 5: pp = prod([3, 64, 64]) / state_dim (not multiplied by n_stack)
 EXPLOR_HORIZON = 250  # spec 5: RAE-explor torque envs, episodes of 250..281 decisions
@@ -274,9 +274,8 @@ def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | N
     venv = make_env(cfg["env"], dataclasses.replace(rcfg, explor_policy=None))
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
     transfer._check_spec(spec, env, run_dir, "RAE")
-    shapes = jax.eval_shape(lambda k: init_carry(venv, rcfg, k), jax.random.PRNGKey(0))
-    carry, meta = transfer._restore(os.path.join(run_dir, "checkpoints"), transfer._zeros_like_shapes(shapes), epoch,
-                                    run_dir, "RAE")
+    target = template(lambda k: init_carry(venv, rcfg, k), jax.random.PRNGKey(0))
+    carry, meta = transfer._restore(os.path.join(run_dir, "checkpoints"), target, epoch, run_dir, "RAE")
     return {"encoder": make_nets(rcfg, spec.n_stack).encoder, "params": carry.rae.enc, "state_dim": rcfg.state_dim,
             "epoch": int(meta["epoch"]), "explor": rcfg.explor, "config": cfg}
 

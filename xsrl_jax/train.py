@@ -127,13 +127,19 @@ def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, step: int | None):
 # --------------------------------------------------------------------------------------------------------- run
 @dataclasses.dataclass(frozen=True)
 class Programs:
-    """A JAX env and the jitted programs of a run on it: ``init(key) -> carry``, ``epoch(carry) -> (carry, logs)``
-    (one device, the carry donated) and ``error(phi, omega, testset arrays)`` (spec 3.9)."""
+    """A JAX env and the jitted programs of a run on it: ``init(key) -> carry`` (two programs: ``learner``, the
+    networks' parameters and optimiser states, the same for every config with these networks, and ``start``, the
+    env reset and s_0), ``epoch(carry) -> (carry, logs)`` (one device, the carry donated) and ``error(phi, omega,
+    testset arrays)`` (spec 3.9)."""
 
     venv: Any
-    init: Callable
+    learner: Callable
+    start: Callable
     epoch: Callable
     error: Callable
+
+    def init(self, key: jax.Array) -> xsrl.Carry:
+        return self.start(*self.learner(key))
 
 
 PROGRAMS_KEPT = 4  # configs whose programs a process keeps (compiled code of a few MB each on the CPU)
@@ -158,7 +164,8 @@ def _programs(env_json: str, xcfg: xsrl.XSRLConfig) -> Programs:
     nets = xsrl.make_nets(xcfg, spec)
     return Programs(
         venv=venv,
-        init=jax.jit(lambda k: xsrl.init_carry(venv, xcfg, spec, k)),
+        learner=jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k)),
+        start=jax.jit(lambda st, keys: xsrl.start_carry(venv, xcfg, spec, st, keys)),
         epoch=jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0),
         error=jax.jit(lambda phi, omega, ts: evaluate.next_frame_error(nets, phi, omega, ts, spec.n_stack)))
 

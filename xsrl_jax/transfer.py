@@ -41,7 +41,7 @@ import envs_mjx
 from xsrl_jax import brax_compat, compile_cache
 from xsrl_jax import networks as nw
 from xsrl_jax import xsrl
-from xsrl_jax.checkpoint import Checkpointer, CheckpointError
+from xsrl_jax.checkpoint import Checkpointer, CheckpointError, template
 
 REPRS = ("xsrl", "rae", "random_network", "ground_truth", "position", "open_loop")
 PIXEL_REPRS = ("xsrl", "rae", "random_network")
@@ -190,10 +190,6 @@ def _restore(ckpt_dir: str, template, epoch: int | None, run_dir: str, what: str
         ckpt.close()
 
 
-def _zeros_like_shapes(shapes):
-    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-
-
 def load_xsrl(run_dir: str, env, state_dim: int | None = None, epoch: int | None = None) -> dict:
     """phi of an XSRL run directory (``python -m xsrl_jax.train``): ``{'nets', 'xcfg', 'spec', 'phi', 'epoch',
     'config'}``. Refused (:class:`ReprError`) if missing, trained on another env, or of another state dimension."""
@@ -212,8 +208,8 @@ def load_xsrl(run_dir: str, env, state_dim: int | None = None, epoch: int | None
     venv = train.make_env(cfg["env"], num_envs)
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
     _check_spec(spec, env, run_dir, "XSRL")
-    shapes = jax.eval_shape(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
-    carry, meta = _restore(os.path.join(run_dir, "checkpoints"), _zeros_like_shapes(shapes), epoch, run_dir, "XSRL")
+    target = template(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
+    carry, meta = _restore(os.path.join(run_dir, "checkpoints"), target, epoch, run_dir, "XSRL")
     return {"nets": xsrl.make_nets(xcfg, spec), "xcfg": xcfg, "spec": spec, "phi": carry.xsrl.phi,
             "epoch": int(meta["epoch"]), "config": cfg}
 

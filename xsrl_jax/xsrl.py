@@ -560,10 +560,26 @@ def make_epoch(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carr
 
 
 def init_carry(env, cfg: XSRLConfig, spec: Spec, key: jax.Array) -> Carry:
-    """Learner state, env reset and s_0 of every agent."""
+    """Learner state, env reset and s_0 of every agent: ``start_carry(env, cfg, spec, *init_learner(cfg, spec,
+    key))``, in two parts so that they can be compiled apart (see :func:`init_learner`)."""
+    return start_carry(env, cfg, spec, *init_learner(cfg, spec, key))
+
+
+def init_learner(cfg: XSRLConfig, spec: Spec, key: jax.Array) -> tuple[XSRLState, jax.Array]:
+    """The learner state of a run seeded with ``key`` and the three keys its :func:`start_carry` takes.
+
+    It depends on the networks (``spec``, state and layer sizes) but not on the env, the batch or the schedules, so
+    one compiled program serves every such config (the persistent compilation cache finds it: on a CPU it is ~20 s of
+    compilation, one threefry program per parameter tensor)."""
+    keys = jax.random.split(key, 4)
+    return init(cfg, spec, keys[0]), keys[1:]
+
+
+def start_carry(env, cfg: XSRLConfig, spec: Spec, st: XSRLState, keys: jax.Array) -> Carry:
+    """The env reset and s_0 = phi(o_0, eps, 0) of every agent around the learner state ``st``; ``keys``: the
+    ``[3, 2]`` keys of :func:`init_learner` (env reset, state noise, the run's key)."""
     nets = make_nets(cfg, spec)
-    k_init, k_env, k_s, k_run = jax.random.split(key, 4)
-    st = init(cfg, spec, k_init)
+    k_env, k_s, k_run = keys[0], keys[1], keys[2]
     env_state = env.reset(k_env)
     s0 = reset_state(nets, cfg, st.phi, pixels_to_input(env_state.obs["pixels"]), k_s, spec.action_dim)
     return Carry(st, env_state, s0, k_run)
