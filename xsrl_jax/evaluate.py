@@ -165,8 +165,8 @@ def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array
 
 def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
     """Restores a run's checkpoint and computes its test-set error."""
-    from xsrl_jax import checkpoint, train, xsrl
-    from xsrl_jax.checkpoint import Checkpointer
+    from xsrl_jax import train, xsrl
+    from xsrl_jax.checkpoint import Checkpointer, template
 
     cfg_path = os.path.join(run_dir, "config.json")
     if not os.path.exists(cfg_path):
@@ -179,13 +179,13 @@ def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
     venv = train.make_env(cfg["env"], int(cfg["num_envs"]))
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
     if isinstance(venv, host.HostEnv):  # maze_bullet: its test set is the maze's (the twins' frames agree)
-        template = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
+        target = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
         (ts_name, ts_options), _ = venv.testset, venv.close()
     else:
-        template = checkpoint.template(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
+        target = template(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
         ts_name, ts_options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
-    carry, meta = ckpt.restore(template, step=epoch)
+    carry, meta = ckpt.restore(target, step=epoch)
     testset = load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
     err = next_frame_error(xsrl.make_nets(xcfg, spec), carry.xsrl.phi, carry.xsrl.omega, testset, spec.n_stack)
     out = {"run_dir": run_dir, "epoch": int(meta["epoch"]), "test_next_frame_error": float(err),

@@ -175,14 +175,14 @@ def _env_name(env) -> str:
     return type(env).__name__.lower()
 
 
-def _restore(ckpt_dir: str, template, epoch: int | None, run_dir: str, what: str):
+def _restore(ckpt_dir: str, target, epoch: int | None, run_dir: str, what: str):
     ckpt = Checkpointer(ckpt_dir)
     try:
         if ckpt.latest_step() is None:
             raise ReprError(f"{what} run {run_dir!r} has no checkpoint in {ckpt_dir} (was it killed before its "
                             f"first epoch?)")
         try:
-            return ckpt.restore(template, step=epoch)
+            return ckpt.restore(target, step=epoch)
         except CheckpointError as e:
             raise ReprError(f"{what} run {run_dir!r}: its checkpoint does not match its config.json (state "
                             f"dimension, env or algorithm changed?): {e}") from e
