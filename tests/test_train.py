@@ -105,7 +105,13 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
         with pytest.raises(CheckpointError, match="refusing to resume"):
             train.run(_config(killed, SMALL + ["max_epochs=3", "resume=true", "seed=1"]))
     assert json.load(open(killed / "config.json"))["seed"] == 0  # the refused runs did not overwrite it
-    resumed = train.run(_config(killed, SMALL + ["max_epochs=2", "resume=true"]))
+    traced = []  # the resume's carry is a restore target shaped by tracing the init, never computed
+    init = train.Programs.init
+    with monkeypatch.context() as m:
+        m.setattr(train.Programs, "init", lambda self, key: traced.append(isinstance(key, jax.core.Tracer))
+                  or init(self, key))
+        resumed = train.run(_config(killed, SMALL + ["max_epochs=2", "resume=true"]))
+    assert traced == [True]
     assert resumed["epochs"] == 2
     a, b = _leaves(str(full), 2), _leaves(str(killed), 2)
     assert len(a) == len(b)

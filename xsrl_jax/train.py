@@ -23,7 +23,7 @@ import numpy as np
 
 import envs_mjx
 from xsrl_jax import compile_cache, evaluate, host, parallel, xsrl
-from xsrl_jax.checkpoint import Checkpointer, CheckpointError
+from xsrl_jax.checkpoint import Checkpointer, CheckpointError, template
 from xsrl_jax.logging import Progress, RunLogger
 
 
@@ -205,7 +205,9 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
         epoch_fn = host.make_epoch(venv, xcfg, spec)
         carry = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(int(cfg["seed"])))
     else:
-        carry = progs.init(jax.random.PRNGKey(int(cfg["seed"])))
+        key = jax.random.PRNGKey(int(cfg["seed"]))
+        # a resume restores every leaf of the carry: its target is traced, not computed (no env reset to compile)
+        carry = progs.init(key) if resume_step is None else template(progs.init, key)
         devices = parallel.resolve_devices(cfg.get("devices", 1), num_envs)
         if len(devices) > 1:  # agents split over the devices, gradients all-reduced inside the jitted epoch
             mesh = parallel.make_mesh(devices)
