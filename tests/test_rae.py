@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -93,22 +94,38 @@ def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
         rae.explor_policy("pendulum", rae.RAEConfig(explor=True))
     policy_dir = _fake_gt_policy_run(tmp_path / "gt_policy")
     run_dir = tmp_path / "pendulum_rae_explor_s0"
-    cmd = [sys.executable, "-m", "xsrl_jax.rae", "env=pendulum", "rae_preset=quick", "num_envs=2", "max_epochs=1",
-           "rae.epoch_steps=24", "rae.explor=true", f"rae.explor_policy={policy_dir}", f"run_dir={run_dir}",
+    cmd = [sys.executable, "-m", "xsrl_jax.rae", "env=pendulum", "rae_preset=quick", "num_envs=2", "max_epochs=2",
+           "rae.epoch_steps=24", "rae.explor=true", f"rae.explor_policy={policy_dir}",
            f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}", "progress=false", "tensorboard=false"]
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    p = subprocess.run(cmd + [f"run_dir={run_dir}"], cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     summary = json.load(open(run_dir / "summary.json"))
-    assert summary["epochs"] == 1 and summary["explor"] is True
+    assert summary["epochs"] == 2 and summary["explor"] is True
     assert np.isfinite(summary["test_reconstruction_error"]) and summary["test_reconstruction_error"] > 0
-    (m,) = read_metrics(str(run_dir))
+    # a run killed after its first epoch's checkpoint resumes bit-for-bit: the same losses and encoder at epoch 2
+    cut = tmp_path / "cut"
+    shutil.copytree(run_dir, cut)
+    shutil.rmtree(cut / "checkpoints" / "2")
+    os.remove(cut / "summary.json")
+    first = open(cut / "metrics.jsonl").readlines()[:1]  # what the killed run had logged: epoch 1
+    open(cut / "metrics.jsonl", "w").writelines(first)
+    p = subprocess.run(cmd + [f"run_dir={cut}", "resume=true"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    untimed = [[{k: v for k, v in m.items() if k != "steps_per_s"} for m in read_metrics(str(d))]
+               for d in (run_dir, cut)]
+    assert len(untimed[0]) == 2 and untimed[0] == untimed[1]
+    env = transfer.make_task_env("pendulum")
+    a, b = rae.load_encoder(str(run_dir), env), rae.load_encoder(str(cut), env)
+    assert a["epoch"] == b["epoch"] == 2
+    for x, y in zip(jax.tree.leaves(a["params"]), jax.tree.leaves(b["params"])):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    m = read_metrics(str(run_dir))[-1]  # the summary's error is the last epoch's
     # one coin per step for the whole batch, p = 0.5: some steps from the policy, some random (P(fail) = 2^-23)
     assert 0.0 < m["train/policy_fraction"] < 1.0
     assert np.isclose(m["train/loss"], m["train/reconstruction"] + m["train/latent"], rtol=1e-4)
     assert m["test/reconstruction_error"] == summary["test_reconstruction_error"]
     assert any(f.startswith("reconstruction") for f in os.listdir(run_dir / "images"))
     # the encoder as the transfer representation; refused for another env / state dimension / as repr=xsrl
-    env = transfer.make_task_env("pendulum")
     rep = transfer.make_repr(env, {"name": "rae", "run_dir": str(run_dir)})
     assert rep.dim == 20 and rep.meta["explor"] is True and transfer._label(rep) == "RAE-explor"
     renv = transfer.ReprEnv(env, rep)

@@ -24,6 +24,7 @@ The run directory has the layout of an XSRL run (``config.json``, ``checkpoints/
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -306,7 +307,10 @@ def run(cfg: dict) -> dict:
         json.dump(cfg, f, indent=1, default=str)
 
     epoch_fn = jax.jit(make_epoch(venv, rcfg, n_stack, policy), donate_argnums=0)
-    carry = jax.jit(lambda k: init_carry(venv, rcfg, k))(jax.random.PRNGKey(int(cfg["seed"])))
+    init = functools.partial(init_carry, venv, rcfg)
+    key = jax.random.PRNGKey(int(cfg["seed"]))
+    # a resume restores every leaf: its target is traced, not computed (no env reset to compile)
+    carry = jax.jit(init)(key) if resume_step is None else template(init, key)
     es = cfg["early_stopping"]
     carry, _, epoch, stopper = start_or_resume(ckpt, carry, cfg, resume_step)
 
