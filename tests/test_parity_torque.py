@@ -134,9 +134,8 @@ REFERENCE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "spec"
 def test_initial_frame_is_the_originals(name):
     """The env's first observation frame equals the original's (shared/spec/reference, 64x64 upscaled 4x)."""
     path = os.path.join(REFERENCE, f"{name}_init.png")
-    if not os.path.exists(path):
-        pytest.skip(f"no reference frame at {path}")
-    imageio = pytest.importorskip("imageio.v2")
+    assert os.path.isfile(path), f"reference frame {path} is missing (it must not be skipped)"
+    import imageio.v2 as imageio
     ref = imageio.imread(path)[::4, ::4, :3]
     env = torque.TorqueBulletEnv(name)
     obs = env.reset()
