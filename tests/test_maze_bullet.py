@@ -14,14 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("pybullet")
-pytest.importorskip("cv2")
+import cv2  # noqa: F401  (pinned in the lock file: a missing one is an error, not a skip)
+import imageio.v2 as imageio
+import pybullet as p
 
-import imageio.v2 as imageio  # noqa: E402
-import pybullet as p  # noqa: E402
-
-from envs_bullet import maze, vector  # noqa: E402
-from envs_bullet.maze import MazeEnv  # noqa: E402
+from envs_bullet import maze, vector
+from envs_bullet.maze import MazeEnv
 
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "spec" / "reference"
 HEADINGS = {"east": 0.0, "north": math.pi / 2, "south": 3 * math.pi / 2, "west": math.pi}

@@ -15,11 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("pybullet")
-
-import envs_mjx  # noqa: E402
-from envs_bullet import torque  # noqa: E402
-from mujoco import mjx  # noqa: E402
+import pybullet  # noqa: F401  (pinned in the lock file: a missing one is an error, not a skip)
+import envs_mjx
+from envs_bullet import torque
+from mujoco import mjx
 
 NAMES = ["pendulum", "cheetah"]
 
