@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from test_train import SMALL, _config, _leaves
-from xsrl_jax import train
+from xsrl_jax import evaluate, host, train
 
 TINY = [o for o in SMALL if not o.startswith("algo.epoch_steps")] + ["algo.epoch_steps=32", "env=maze_bullet",
                                                                       "eval_every=0", "recon_every=0"]
@@ -21,6 +21,11 @@ def test_maze_bullet_trains_never_bumps_and_resumes_exactly(tmp_path):
     rows = [json.loads(x) for x in open(tmp_path / "a" / "metrics.jsonl")]
     assert sum(r.get("bump/unresolved", 0) for r in rows) == 0  # colliding actions were re-drawn
     assert any("explore/end_reached" in r for r in rows) and (tmp_path / "a" / "visits").is_dir()
+    # evaluating the run restores it over a traced template: no PyBullet env is started, the error is the run's
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(host.HostEnv, "__init__", lambda *a, **k: pytest.fail("evaluate_run started PyBullet envs"))
+        out = evaluate.evaluate_run(a)
+    assert out["epoch"] == 2 and out["test_next_frame_error"] == full["test_next_frame_error"]
     # one epoch, then a new process-like start that resumes: the PyBullet envs come back from the checkpoint
     train.run(_config(b, TINY + ["max_epochs=1"]))
     resumed = train.run(_config(b, TINY + ["max_epochs=2", "resume=true"]))

@@ -176,12 +176,14 @@ def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
     xcfg = train.algo_config(cfg["algo"], int(cfg["num_envs"]))
     from xsrl_jax import host
 
-    venv = train.make_env(cfg["env"], int(cfg["num_envs"]))
-    spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
-    if isinstance(venv, host.HostEnv):  # maze_bullet: its test set is the maze's (the twins' frames agree)
-        target = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(0))
-        (ts_name, ts_options), _ = venv.testset, venv.close()
+    if cfg["env"]["name"] in host.HOST_ENVS:  # maze_bullet: no PyBullet env is started to evaluate its run
+        hc = host.HostConfig()
+        spec = xsrl.Spec(n_stack=hc.n_stack, action_dim=host.ACTION_SIZE, image_size=hc.image_size)
+        target = host.carry_template(int(cfg["num_envs"]), xcfg, spec)
+        ts_name, ts_options = host.testset_of(dict(cfg["env"].get("options") or {}))
     else:
+        venv = train.make_env(cfg["env"], int(cfg["num_envs"]))
+        spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
         target = template(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
         ts_name, ts_options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))

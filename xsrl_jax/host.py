@@ -18,10 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from xsrl_jax import xsrl
+from xsrl_jax.checkpoint import template
 
 HOST_ENVS = ("maze_bullet",)
 # env options of maze_bullet -> VecMaze / MazeEnv keywords (srl_horizon is the base of the 500..531 stagger)
 MAZE_BULLET_OPTIONS = {"distractor": "distractor", "srl_horizon": "horizon", "workers": "workers"}
+ACTION_SIZE = 2  # the TurtleBot's wheel velocities
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,8 +52,8 @@ class HostEnv:
         self.env = envs_mjx.make("maze", check_actions=False, **twin)
         self.num_envs = num_envs
         self.config = HostConfig()
-        self.action_size = 2
-        self.testset = ("maze", {k: v for k, v in options.items() if k == "distractor"})
+        self.action_size = ACTION_SIZE
+        self.testset = testset_of(options)
 
     def close(self) -> None:
         self.vec.close()
@@ -65,6 +67,24 @@ def init_carry(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec, key: jax.Ar
     s0 = jax.jit(lambda st, o, k: xsrl.reset_state(nets, cfg, st.phi, xsrl.pixels_to_input(o), k,
                                                     spec.action_dim))(st, pixels, k_s)
     return xsrl.Carry(st, pixels, s0, k_run)
+
+
+def testset_of(options: dict) -> tuple[str, dict]:
+    """The test set of a maze_bullet run: the JAX maze's (the twins' frames agree), with the run's distractor."""
+    return "maze", {k: v for k, v in options.items() if k == "distractor"}
+
+
+def carry_template(num_envs: int, cfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> xsrl.Carry:
+    """Zeros shaped as :func:`init_carry`'s carry, found by tracing: a restore target that starts no PyBullet env."""
+    nets = xsrl.make_nets(cfg, spec)
+    pixels = jax.ShapeDtypeStruct((num_envs, 3 * spec.n_stack, spec.image_size, spec.image_size), jnp.uint8)
+
+    def build(key, o):
+        st, (_, k_s, k_run) = xsrl.init_learner(cfg, spec, key)
+        s0 = xsrl.reset_state(nets, cfg, st.phi, xsrl.pixels_to_input(o), k_s, spec.action_dim)
+        return xsrl.Carry(st, o, s0, k_run)
+
+    return template(build, jax.random.PRNGKey(0), pixels)
 
 
 def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
