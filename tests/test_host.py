@@ -28,7 +28,9 @@ def test_maze_bullet_trains_never_bumps_and_resumes_exactly(tmp_path):
     assert out["epoch"] == 2 and out["test_next_frame_error"] == full["test_next_frame_error"]
     # one epoch, then a new process-like start that resumes: the PyBullet envs come back from the checkpoint
     train.run(_config(b, TINY + ["max_epochs=1"]))
-    resumed = train.run(_config(b, TINY + ["max_epochs=2", "resume=true"]))
+    with pytest.MonkeyPatch.context() as mp:  # the resume restores over a template: no env reset, no fresh carry
+        mp.setattr(host, "init_carry", lambda *a, **k: pytest.fail("the resume computed a fresh carry"))
+        resumed = train.run(_config(b, TINY + ["max_epochs=2", "resume=true"]))
     assert resumed["loss_history"] == full["loss_history"]
     for x, y in zip(_leaves(a, 2), _leaves(b, 2)):
         np.testing.assert_array_equal(x, y)

@@ -203,7 +203,9 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
         raise ValueError(f"devices={cfg.get('devices')}: the host env {cfg['env']['name']!r} runs on one device")
     if on_host:  # PyBullet steps on the host; the same jitted updates around it
         epoch_fn = host.make_epoch(venv, xcfg, spec)
-        carry = host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(int(cfg["seed"])))
+        # a resume restores the carry over a traced template and the PyBullet envs from the saved state: no reset
+        carry = (host.init_carry(venv, xcfg, spec, jax.random.PRNGKey(int(cfg["seed"]))) if resume_step is None
+                 else host.carry_template(num_envs, xcfg, spec))
     else:
         key = jax.random.PRNGKey(int(cfg["seed"]))
         # a resume restores every leaf of the carry: its target is traced, not computed (no env reset to compile)
