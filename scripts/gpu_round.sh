@@ -4,6 +4,7 @@
 #   call 1: carry [".whl", ".wpa"]  command: bash scripts/gpu_round.sh 1
 #   call 2: carry [".wpb"]          command: bash scripts/gpu_round.sh 2
 #   call 3: carry [".wpc"]          command: bash scripts/gpu_round.sh 3
+#   (short of time: call 1, then call 3 with carry [".wpb", ".wpc"])
 #   repro (Table 4 on the pendulum, resumable over back-to-back calls, + Figure 6 on the maze at the first call):
 #     carry [".wpb"] (or [".whl"] on a fresh machine)   command: bash scripts/gpu_round.sh repro
 #   probe (diagnostics): carry [".whl"]; per-program lower / compile / first-run times of the maze, per-pass HLO dumps
@@ -77,6 +78,7 @@ probe)
   (cd $FIG && tar czf "$OUT/fig6_runs.tgz" --exclude='checkpoints' --exclude='events.*' . )
   ;;
 3)
+  [ -d .wpb ] && cp .wpb/p1 /tmp/wparts/  # carry [".wpb", ".wpc"] (57 MiB) when stage 2 / repro did not run
   cat /tmp/wparts/p0 /tmp/wparts/p1 .wpc/p2 > /tmp/wk.tar && md5sum /tmp/wk.tar | tee -a "$OUT/log.txt"
   mkdir -p /tmp/wk && tar xf /tmp/wk.tar -C /tmp/wk && tar xJf /tmp/wk/warp_py.tar.xz -C /tmp/site \
     && mkdir -p /tmp/site/warp/bin && xz -dc /tmp/wk/warp.so.xz > /tmp/site/warp/bin/warp.so || { echo "warp kit broken"; }
