@@ -1,13 +1,14 @@
 """Every benchmark in one command, one table, one JSON (CPU or GPU).
 
-    python scripts/bench_all.py --json runs/bench_all_cpu.json                         # CPU: B = 32
-    python scripts/bench_all.py --batch 32 1024 4096 --ceilings --json $OUT/all.json  # GPU
+    python scripts/bench_all.py --out runs/bench_cpu                                    # CPU: B = 32
+    python scripts/bench_all.py --batch 32 1024 4096 --ceilings --out runs/bench_gpu  # GPU
 
 Runs, each in its own process (a fresh JAX, so one benchmark's compilations and memory do not affect the next):
 ``bench_envs.py`` (env step, physics alone, renderer at 64 and 96), ``bench_train.py`` (XSRL training step next to
 the env alone and the networks alone), ``bench_networks.py`` (the (phi, omega) Adam step per formulation, CPU only
 by default: it is the CPU's question) and ``floors.py`` (work per agent; with ``--ceilings`` the card's measured
-matmul and copy ceilings). Prints one table of every rate and writes the scripts' JSON outputs under one file.
+matmul and copy ceilings). Prints one table of every rate; ``--out DIR`` keeps each script's JSON there and writes
+all of them with the table to ``DIR/all.json`` (``--json FILE``: only that one file).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+from benchutil import write_json
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -73,7 +76,8 @@ def main() -> None:
     p.add_argument("--skip", nargs="*", default=[], choices=["bench_envs", "bench_train", "bench_networks",
                                                              "floors"])
     p.add_argument("--timeout", type=int, default=1800, help="seconds per benchmark")
-    p.add_argument("--json", default=None)
+    p.add_argument("--out", default=None, help="folder for every benchmark's JSON and all.json")
+    p.add_argument("--json", default=None, help="one JSON of every result and the table")
     args = p.parse_args()
     envs = ["--envs", *args.envs] if args.envs else []
     batch = ["--batch", *map(str, args.batch)]
@@ -84,20 +88,21 @@ def main() -> None:
                                                                                else []))}
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
+        folder = args.out or tmp
+        os.makedirs(folder, exist_ok=True)
         for name, (script, a) in plan.items():
             if name in args.skip:
                 continue
             print(f"# {name}: python scripts/{script} {' '.join(a)}", flush=True)
-            results[name] = _run(script, a, os.path.join(tmp, f"{name}.json"), args.timeout)
+            results[name] = _run(script, a, os.path.join(folder, f"{name}.json"), args.timeout)
             if "error" in results[name]:
                 print(f"  failed (rc {results[name]['returncode']}):\n{results[name]['error']}", flush=True)
     rows = table(results)
     print(f"{'bench':9s} {'env':9s} {'B':>5s}  {'metric':34s} {'value':>14s}")
     for bench, env, b, metric, v in rows:
         print(f"{bench:9s} {str(env):9s} {str(b):>5s}  {metric:34s} {v:14,.3f}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"results": results, "table": rows}, f, indent=1)
+    for path in filter(None, [args.json, args.out and os.path.join(args.out, "all.json")]):
+        write_json(path, {"results": results, "table": rows})
 
 
 if __name__ == "__main__":

@@ -1,13 +1,13 @@
 """Speed of the MJX pixel environments: full env step, physics alone, renderer alone.
 
     python scripts/bench_envs.py --batch 1 8 32 128 --json runs/bench_envs_cpu.json     # CPU
-    python scripts/bench_envs.py --batch 1 32 256 1024 4096 --json $OUT/bench_envs.json  # GPU
+    python scripts/bench_envs.py --batch 1 32 256 1024 4096 --json runs/bench/bench_envs.json   # GPU
 
 Rates (all after compilation, median of ``--repeats`` timed calls, each a jitted ``lax.scan`` of ``--steps``
 decisions so that Python dispatch is not measured):
 - ``env``: agent-steps/s of ``VecEnv.step`` (4 physics steps + 3 rendered 96x96 frames + cubic resize to 64x64 +
   observations and auto-reset), actions checking off as in training, in ``--mode`` (default srl, the pretraining
-  setting; run 1 and 2 of BENCHMARKS.md's H100 rows used task mode);
+  setting; ``--mode task``: random initial states, as in the SAC transfer);
 - ``physics``: agent-steps/s of the same 4 physics steps alone (what an env without pixels costs);
 - ``render64`` / ``render96``: images/s of the renderer alone at 64x64 and 96x96 on B states of a rollout.
 """
@@ -21,7 +21,7 @@ import platform
 import jax
 
 import envs_mjx
-from benchutil import timed
+from benchutil import timed, write_json
 from envs_mjx import render as rnd
 from envs_mjx.maze import Maze
 
@@ -104,8 +104,7 @@ def main() -> None:
             print(f"{name:9s} B={batch:<6d} " + "  ".join(f"{k}={v:,.2f}" if k == "env_over_physics" else
                                                           f"{k}={v:,.0f}" for k, v in r.items()), flush=True)
             if args.json:  # after every row: a run cut by a time limit keeps what it measured
-                with open(args.json, "w") as f:
-                    json.dump({"meta": meta, "rows": rows}, f, indent=1)
+                write_json(args.json, {"meta": meta, "rows": rows})
 
 
 if __name__ == "__main__":

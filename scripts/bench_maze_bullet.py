@@ -2,7 +2,7 @@
 
     python scripts/bench_maze_bullet.py --batch 32 --steps 100 --workers 0 1 2 --json docs/bench/maze_bullet_cpu.json
 
-(``--append`` adds the session to those already in the file: a loaded and an idle machine, say.)
+(``--append`` adds this run to the runs already in the file: a loaded and an idle machine, say.)
 
 For each ``--workers`` value: builds ``VecMaze(batch, workers=w)`` (srl mode, the pretraining setting; its start-up
 time is reported apart), resets, then times ``--steps`` calls of ``step`` with uniform random actions in [-1, 1]
@@ -65,7 +65,7 @@ def main() -> None:
     ap.add_argument("--mode", default="srl", choices=["srl", "task"])
     ap.add_argument("--json", default=None)
     ap.add_argument("--append", action="store_true",
-                    help="add this session to the sessions already in --json (runs on an idle and a loaded machine)")
+                    help="add this run to the runs already in --json (an idle and a loaded machine, say)")
     args = ap.parse_args()
     load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     rows = bench(args.batch, args.steps, args.workers, args.repeats, args.mode)
@@ -89,12 +89,12 @@ def main() -> None:
         "fastest_workers": fastest,
     }
     if args.json:
-        sessions = []
+        runs = []
         if args.append and os.path.exists(args.json):
             with open(args.json) as f:
-                sessions = json.load(f).get("sessions", [])
-        sessions.append(report)
-        out = {"what": report["meta"]["what"], "default_workers": vector.DEFAULT_WORKERS, "sessions": sessions}
+                runs = json.load(f).get("runs", [])
+        runs.append(report)
+        out = {"what": report["meta"]["what"], "default_workers": vector.DEFAULT_WORKERS, "runs": runs}
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)

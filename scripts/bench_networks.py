@@ -6,13 +6,12 @@
 Step = loss and grads of sum_pixels (sigmoid(omega(gamma(cat(alpha(o_t), beta(cat(s_t, a_t)))))) - o_next)^2,
 mean over the batch, / n_stack; then optax.adam(1e-4). Jitted with donated state; the time printed is the min over
 ``--repeats`` calls after one compile call, the formulations timed in interleaved rounds (fairer on a shared machine).
-Reference on the project's 2-core CPU: PyTorch 0.22 s per step.
+The original PyTorch code's time for the same step is in BENCHMARKS.md.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 
@@ -23,7 +22,7 @@ import optax
 
 from xsrl_jax import networks as N
 
-from benchutil import timed
+from benchutil import timed, write_json
 
 
 def min_time(fn, *args, repeats: int) -> float:
@@ -138,9 +137,9 @@ def main() -> None:
     ap.add_argument("--action-dim", type=int, default=6)
     ap.add_argument("--impls", nargs="+", default=["lax", "fast", "auto"], choices=["lax", "fast", "auto"])
     ap.add_argument("--repeats", type=int, default=8, help="timed calls per formulation (the min is printed)")
-    ap.add_argument("--lax-repeats", type=int, default=2, help="timed calls for impl=lax on CPU (~10 s each)")
+    ap.add_argument("--lax-repeats", type=int, default=2, help="timed calls for impl=lax on CPU (slow there)")
     ap.add_argument("--layers", action="store_true", help="also time each conv layer alone")
-    ap.add_argument("--layer-repeats", type=int, default=3, help="timed rounds per layer (lax conv5 takes ~5-20 s)")
+    ap.add_argument("--layer-repeats", type=int, default=3, help="timed rounds per layer")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args()
 
@@ -157,8 +156,7 @@ def main() -> None:
     if args.layers:
         out["layers"] = bench_layers(args.batch, args.layer_repeats)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_json(args.json, out)
 
 
 if __name__ == "__main__":

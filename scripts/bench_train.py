@@ -1,7 +1,7 @@
 """XSRL training speed next to the env alone and the networks alone, at the same number of agents B.
 
     python scripts/bench_train.py --envs cheetah --batch 32 --steps 64 --json runs/bench_train_cpu.json   # CPU
-    python scripts/bench_train.py --batch 32 256 1024 4096 --steps 512 --json $OUT/bench_train.json       # GPU
+    python scripts/bench_train.py --batch 32 256 1024 4096 --steps 512 --json runs/bench/bench_train.json  # GPU
 
 Rates (after compilation; median of ``--repeats`` timed calls of a jitted ``lax.scan`` over ``--steps`` steps):
 - ``train``: XSRL training steps/s (``xsrl.make_step``: act, env step, the (phi, omega) Adam step, the intrinsic
@@ -62,7 +62,7 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
 
     first = {}
 
-    def first_call(tag, fn, *args):  # lower / compile / first run timed apart: the maze's GPU compile took minutes
+    def first_call(tag, fn, *args):  # lower / compile / first run timed apart (compile times are part of the report)
         compiled, times, _ = benchutil.first_call(f"{name} B={batch} {tag}", fn, *args)
         first.update({f"{tag}_{k}": v for k, v in times.items()})
         return compiled
@@ -109,8 +109,7 @@ def main() -> None:
                   f"{r['train_ms'] / r['env_ms']:9.2f} {r['train_steps_per_s']:13.1f} "
                   f"{r['train_agent_steps_per_s']:14,.0f}", flush=True)
             if args.json:  # after every row: a run cut by a time limit keeps what it measured
-                with open(args.json, "w") as f:
-                    json.dump({"meta": meta, "rows": rows}, f, indent=1)
+                benchutil.write_json(args.json, {"meta": meta, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Our batched renderer against MJX's Warp ray tracer (``mjx.render``), same card, same poses, one process.
 
-    python scripts/bench_warp.py --envs cheetah pendulum --batch 32 1024 4096 8192 --sizes 64 96 --json $OUT/warp.json
+    python scripts/bench_warp.py --envs cheetah pendulum --batch 32 1024 4096 8192 --sizes 64 96 --json runs/bench/warp.json
 
 For each env, B and image size: images/s of
 - ``ours``: ``envs_mjx.render.render`` vmapped over B states (the env's camera, RGB + geom-id, float32 shading,
@@ -15,7 +15,6 @@ absent and the script says why (ours still runs, on any backend).
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 
 import jax
@@ -24,7 +23,7 @@ import mujoco
 from mujoco import mjx
 
 import envs_mjx
-from benchutil import timed
+from benchutil import timed, write_json
 from envs_mjx import render as rnd
 
 
@@ -137,8 +136,7 @@ def _write(path: str, rows: list, why: str) -> None:
         meta["warp"] = warp.config.version
     except Exception:  # noqa: BLE001
         pass
-    with open(path, "w") as f:
-        json.dump({"meta": meta, "rows": rows}, f, indent=1)
+    write_json(path, {"meta": meta, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -1,7 +1,10 @@
-"""Timing helper shared by the benchmark scripts (``python scripts/bench_*.py`` puts this folder on sys.path)."""
+"""Helpers shared by the benchmark scripts (``python scripts/bench_*.py`` puts this folder on sys.path): timing and
+writing the JSON report."""
 
 from __future__ import annotations
 
+import json
+import os
 import statistics
 import time
 
@@ -38,3 +41,10 @@ def first_call(label: str, fn, *args) -> tuple:
     print(f"  [{label}] first run {t4 - t3:.2f} s", flush=True)
     return compiled, {"lower_s": t1 - t0, "compile_s": t3 - t2, "first_run_s": t4 - t3, "first_call_s": t4 - t0,
                       "stablehlo_lines": lines}, out
+
+
+def write_json(path: str, obj) -> None:
+    """Writes ``obj`` to ``path`` as indented JSON, making its folder first."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=1)

@@ -2,7 +2,7 @@
 measured matmul and copy ceilings, hence the fastest either could possibly run (METHOD: count the floor first).
 
     python scripts/floors.py --json docs/bench/floors_cpu.json                   # counts (any machine)
-    python scripts/floors.py --ceilings --json $OUT/floors_gpu.json             # + measured ceilings (GPU)
+    python scripts/floors.py --ceilings --json runs/bench/floors_gpu.json       # + measured ceilings (GPU)
 
 Counts:
 - ``analytic``: multiply-adds of the networks' layers from their shapes (2 FLOPs each; forward, and backward as
@@ -25,6 +25,8 @@ import numpy as np
 
 import envs_mjx
 from xsrl_jax import xsrl
+
+from benchutil import write_json
 
 
 def conv_macs(h, w, cin, cout, k, stride):
@@ -120,8 +122,7 @@ def main() -> None:
                        "python": platform.python_version()}, "envs": {}}
     def write():  # after every part: a run cut by a time limit keeps what it measured
         if args.json:
-            with open(args.json, "w") as f:
-                json.dump(report, f, indent=1)
+            write_json(args.json, report)
 
     if args.ceilings:
         report["ceilings"] = ceilings()

@@ -1,12 +1,12 @@
 """Where the first call of an env's programs spends its time: lowering, XLA compilation, first run, per program, from
 the smallest to the whole training step, printed as each finishes (so a run cut by a time limit still says which part).
 
-    python scripts/probe_compile.py --envs maze --batch 32 --json $OUT/probe_maze.json
+    python scripts/probe_compile.py --envs maze --batch 32 --json runs/bench/probe_maze.json
     XLA_FLAGS=--xla_disable_hlo_passes=constant_folding python scripts/probe_compile.py --envs maze ...
 
 Programs: ``render`` (one frame per agent, from a fresh state), ``reset`` (the vectorised reset), ``env_step`` (one
 ``VecEnv.step``), ``net_init`` (XSRL's parameters and optimiser states), ``train_step`` (one XSRL training step).
-Written for the maze's GPU compile, which took minutes where the pendulum's took seconds (BENCHMARKS.md).
+Written for the maze's GPU compile with XLA's fusion autotuner on (BENCHMARKS.md, "The maze's GPU compile").
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 import envs_mjx
-from benchutil import first_call
+from benchutil import first_call, write_json
 from xsrl_jax import xsrl
 
 
@@ -66,8 +66,7 @@ def main() -> None:
 
     def write():
         if args.json:
-            with open(args.json, "w") as f:
-                json.dump({"meta": meta, "rows": rows}, f, indent=1)
+            write_json(args.json, {"meta": meta, "rows": rows})
 
     for name in args.envs:
         probe(name, args.batch, args.parts, rows, write)

@@ -1,6 +1,6 @@
 """The paper's whole pipeline per env on one machine, resumable: Table 4, Figure 4, Figure 6, Figure 7.
 
-    python scripts/reproduce.py --envs pendulum --seeds 0 1 2 --out runs/repro --time-limit 3000      # GPU round
+    python scripts/reproduce.py --envs pendulum --seeds 0 1 2 --out runs/repro --time-limit 3000      # GPU, one round
     python scripts/reproduce.py --envs pendulum maze --seeds 0 --quick --out /tmp/repro               # CPU smoke
 
 Per env, in this order (cheapest and most needed first), each job a CLI of this project in its own process:
@@ -9,8 +9,8 @@ Per env, in this order (cheapest and most needed first), each job a CLI of this 
 3. ``xsrl_jax.rae`` and ``xsrl_jax.rae rae.explor=true`` (the RAE baselines, same budget);
 4. ``xsrl_jax.transfer`` on xsrl, rae, rae_explor, random_network, open_loop (and position on the pendulum);
 5. maze only: ``scripts/figure6.py`` (XSRL vs MaxEnt vs random, with and without the distractor);
-then ``scripts/table4.py`` over everything, and ``--pack DIR`` copies the small results (at most 8 files: the
-report's markdown/JSON/figures and one tarball of every run's JSON) for bringing back from a device machine.
+then ``scripts/table4.py`` over everything, and ``--pack DIR`` copies the results without the checkpoints to DIR
+(the report's markdown/JSON/figures, Figure 6 and one tarball of every run's JSON).
 
 Resumable: a job whose result is on disk (``summary.json`` for pretraining, ``result.json`` for transfer) is not
 run again; a pretraining job cut by ``--time-limit`` (SIGTERM, then SIGKILL) continues from its last epoch

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's test command: set up .venv if missing, then run the CPU test suite.
-# Two pytest-xdist workers, a test file each (their module fixtures are built once): the suite is CPU-bound
-# (tracing, compiling, running), 1.4x faster than one process on 2 cores. XSRL_TEST_WORKERS=0: one process.
+# Two pytest-xdist workers, a test file each (their module fixtures are built once); the suite is CPU-bound
+# (tracing, compiling, running: BENCHMARKS.md, "Test suite"). XSRL_TEST_WORKERS=0: one process.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh

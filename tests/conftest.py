@@ -1,6 +1,6 @@
 """Test set-up: CPU only, a persistent XLA compilation cache so that the same programs (an env step, an XSRL
-epoch) compile once per test session even when built again by another test or a subprocess, and one directory of
-test datasets per test session (``TESTSETS``), shared by its tests, its subprocesses and its xdist workers."""
+epoch) compile once per pytest run even when built again by another test or a subprocess, and one directory of
+test datasets per pytest run (``XSRL_TEST_TESTSETS``), shared by its tests, its subprocesses and its xdist workers."""
 
 from __future__ import annotations
 

@@ -137,7 +137,7 @@ def test_tensorboard_disabled(tmp_path):
 
 def test_resume_appends_and_read_metrics_dedups(tmp_path, caplog):
     run = str(tmp_path / "run")
-    with RunLogger(run) as lg:  # first session: steps 0..5, two scalars calls per step
+    with RunLogger(run) as lg:  # first run: steps 0..5, two scalars calls per step
         for s in range(6):
             lg.scalars(s, {"loss": float(s)})
             lg.scalars(s, {"eval/return": 10.0 * s})
@@ -156,12 +156,12 @@ def test_resume_appends_and_read_metrics_dedups(tmp_path, caplog):
         recs = read_metrics(run)
     assert "unparseable" in caplog.text
     assert [r["step"] for r in recs] == list(range(8))
-    for r in recs[:3]:  # kept from the first session, both calls merged
+    for r in recs[:3]:  # kept from the first run, both calls merged
         assert r == {"step": r["step"], "loss": float(r["step"]), "eval/return": 10.0 * r["step"]}
-    for r in recs[3:]:  # last occurrence wins: the resumed session's values only
+    for r in recs[3:]:  # last occurrence wins: the resumed run's values only
         assert r == {"step": r["step"], "loss": 100.0 + r["step"]}
     assert len(glob.glob(os.path.join(run, "events.out.tfevents.*"))) == 2
-    # the resumed session tells TensorBoard to purge the old events from step 3 on
+    # the resumed run tells TensorBoard to purge the old events from step 3 on
     assert any(e.HasField("session_log") and e.step == 3 for e in read_events(run))
 
 

@@ -30,9 +30,8 @@ four, logs4 = parallel.jit_epoch(epoch, sharded, mesh, B)(sharded)
 assert len(four.s.sharding.device_set) == 4
 np.testing.assert_array_equal(np.asarray(logs1["steps"]["done"]), np.asarray(logs4["steps"]["done"]))
 # Adam moves every weight by about lr a step whatever its gradient's size, so a reassociated all-reduce does not give
-# the same bits and the two trajectories drift apart a little (on an AMD EPYC: up to 3 % of a leaf's change in 16
-# steps, 6.7e-5 absolute in the first conv, which an elementwise rtol 2e-4 / atol 2e-5 passed on other CPUs but not
-# there). Every leaf must stay within 10 % of how far training moved it from the same start.
+# the same bits and the two trajectories drift apart a little (on some CPUs up to 3 % of a leaf's change in 16 steps,
+# 6.7e-5 absolute in the first conv: more than an elementwise rtol 2e-4 / atol 2e-5 allows). Every leaf must stay within 10 % of how far training moved it from the same start.
 for path, a, b, c in zip(jax.tree_util.tree_leaves_with_path(one.xsrl), jax.tree.leaves(one.xsrl),
                          jax.tree.leaves(four.xsrl), jax.tree.leaves(start)):
     a, b, c = (np.asarray(x, np.float64) for x in (a, b, c))
