@@ -115,7 +115,7 @@ def run_jobs(jobs: list, clock: Clock, log: list, min_s: float, parallel: int = 
                 os.makedirs(logdir, exist_ok=True)
                 path = os.path.join(logdir, name.replace("/", "__") + ".log")
             out = open(path, "w") if path else None
-            p = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True, stdout=out,
+            p = subprocess.Popen(cmd, cwd=ROOT, env=env, process_group=0, stdout=out,
                                  stderr=subprocess.STDOUT if out else None)
             if out:
                 out.close()
