@@ -22,6 +22,7 @@ import numpy as np
 import optax
 
 from xsrl_jax import networks as N
+from xsrl_jax import xsrl
 
 from benchutil import timed
 
@@ -48,9 +49,9 @@ def make_step(nets: N.Networks, n_stack: int, opt: optax.GradientTransformation)
 
 def build_step(impl: str, batch: int, n_stack: int, s: int, a: int):
     """A compiled step for ``impl`` and its state: (step, [params, opt_state], args, compile seconds)."""
-    nets = N.make_networks(n_stack, s, a, impl=impl)
-    allp = N.init_networks(nets, jax.random.PRNGKey(0), n_stack, s, a)
-    params = {k: allp[k] for k in ("alpha", "beta", "gamma", "omega")}
+    cfg, spec = xsrl.XSRLConfig(state_dim=s, impl=impl), xsrl.Spec(n_stack=n_stack, action_dim=a)
+    nets, st = xsrl.make_nets(cfg, spec), xsrl.init(cfg, spec, jax.random.PRNGKey(0))
+    params = {**st.phi, "omega": st.omega}
     opt = optax.adam(1e-4)
     opt_state = opt.init(params)
     ks = jax.random.split(jax.random.PRNGKey(1), 4)

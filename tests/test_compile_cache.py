@@ -38,7 +38,7 @@ def test_every_cli_has_the_key(config_module, name, monkeypatch):
     from xsrl_jax import rae, transfer
 
     rae.register_resolvers()
-    transfer._register_resolvers()
+    transfer.register_resolvers()
     for env, want in ((None, os.path.expanduser(compile_cache.DEFAULT_DIR)), ("/tmp/somewhere", "/tmp/somewhere")):
         if env is None:
             monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)

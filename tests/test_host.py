@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from test_train import SMALL, _config, _leaves
-from xsrl_jax import evaluate, host, train
+from xsrl_jax import evaluate, host, runs, train
 
 TINY = [o for o in SMALL if not o.startswith("algo.epoch_steps")] + ["algo.epoch_steps=32", "env=maze_bullet",
                                                                       "eval_every=0", "recon_every=0"]
@@ -38,4 +38,4 @@ def test_maze_bullet_trains_never_bumps_and_resumes_exactly(tmp_path):
 
 def test_maze_bullet_bad_option():
     with pytest.raises(ValueError, match="valid options"):
-        train.make_env({"name": "maze_bullet", "options": {"colour": 1}}, 2)
+        runs.make_env({"name": "maze_bullet", "options": {"colour": 1}}, 2)

@@ -13,6 +13,7 @@ import pytest
 from jax import lax
 
 from xsrl_jax import networks as N
+from xsrl_jax import xsrl
 
 DN = ("NHWC", "HWIO", "NHWC")
 
@@ -41,7 +42,32 @@ def shapes(tree):
 # --------------------------------------------------------------------------------------------------------------
 
 
-def spec_kernel_shapes(n_stack, s, a, alpha_dim=30):
+def _linear_count(dims):
+    return sum(a * b + b for a, b in zip(dims[:-1], dims[1:]))
+
+
+def _conv_count(chans, k=5):
+    return sum(a * b * k * k + b for a, b in zip(chans[:-1], chans[1:]))
+
+
+def expected_param_counts(n_stack, s, a, alpha_dim=30, beta_hidden=(128, 256, 32)):
+    """Parameter counts of the original PyTorch modules, from the layer shapes of spec 3.2."""
+    c = 3 * n_stack
+    return {
+        "alpha": _conv_count([c, 32, 64, 128, 256, 1024]) + _linear_count([1024, 256, 32, alpha_dim]),
+        "beta": _linear_count([s + a, *beta_hidden, s + a]),
+        "gamma": _linear_count([alpha_dim + s + a, 128, 512, 128, s]),
+        "omega": _linear_count([s, 32, 256, 1024, 4096]) + _conv_count([256, 128, 64, 32, c]),
+        "inverse": _linear_count([2 * s, 128, 512, 128, a]),
+        "policy": _linear_count([s, 128, 512]) + 2 * _linear_count([512, 128, a]),
+    }
+
+
+def param_count(params) -> int:
+    return int(sum(np.prod(np.shape(leaf)) for leaf in jax.tree_util.tree_leaves(params)))
+
+
+def spec_kernel_shapes(n_stack, s, a, alpha_dim=30, beta_hidden=(128, 256, 32)):
     """Kernel shapes written out from spec 3.2 (Flax layouts: Dense (in, out), Conv (5, 5, in, out),
     ConvTranspose (5, 5, out, in)); every layer also has a bias of its out size."""
     c = 3 * n_stack
@@ -51,7 +77,7 @@ def spec_kernel_shapes(n_stack, s, a, alpha_dim=30):
             **{f"Conv_{i}": (5, 5, ci, co) for i, (ci, co) in enumerate(dense([c, 32, 64, 128, 256, 1024]))},
             **{f"head/Dense_{i}": sh for i, sh in enumerate(dense([1024, 256, 32, alpha_dim]))},
         },
-        "beta": {f"Dense_{i}": sh for i, sh in enumerate(dense([s + a, 128, 256, 32, s + a]))},
+        "beta": {f"Dense_{i}": sh for i, sh in enumerate(dense([s + a, *beta_hidden, s + a]))},
         "gamma": {f"Dense_{i}": sh for i, sh in enumerate(dense([alpha_dim + s + a, 128, 512, 128, s]))},
         "omega": {
             **{f"Dense_{i}": sh for i, sh in enumerate(dense([s, 32, 256, 1024, 4096]))},
@@ -66,19 +92,37 @@ def spec_kernel_shapes(n_stack, s, a, alpha_dim=30):
     }
 
 
-@pytest.fixture(scope="module", params=[(3, 20, 6), (1, 20, 2)], ids=["stack3_S20_A6", "stack1_S20_A2"])
+def training_networks(n_stack, s, a, beta_hidden=(128, 256, 32), impl="auto", key=jax.random.PRNGKey(0)):
+    """The networks and parameters as training builds them (xsrl.make_nets, xsrl.init), ``{name: variables}``
+    (one policy of the stacked ones)."""
+    cfg = xsrl.XSRLConfig(state_dim=s, beta_hidden=tuple(beta_hidden), impl=impl)
+    spec = xsrl.Spec(n_stack=n_stack, action_dim=a)
+    st = xsrl.init(cfg, spec, key)
+    params = {**st.phi, "omega": st.omega, "inverse": st.iota, "policy": jax.tree.map(lambda x: x[0], st.pi)}
+    return xsrl.make_nets(cfg, spec), params
+
+
+def network_inputs(n_stack, s, a, alpha_dim=30, batch=1):
+    z = lambda *shape: jnp.zeros(shape, jnp.float32)  # noqa: E731
+    return {"alpha": z(batch, 64, 64, 3 * n_stack), "beta": z(batch, s + a), "gamma": z(batch, alpha_dim + s + a),
+            "omega": z(batch, s), "inverse": z(batch, 2 * s), "policy": z(batch, s)}
+
+
+@pytest.fixture(scope="module", params=[(3, 20, 6, (128, 256, 32)), (1, 20, 2, (128, 512, 32))],
+                ids=["stack3_S20_A6_code_beta", "stack1_S20_A2_paper_beta"])
 def built(request):
-    n_stack, s, a = request.param
-    nets = N.make_networks(n_stack, s, a)
-    return (n_stack, s, a), nets, N.init_networks(nets, jax.random.PRNGKey(0), n_stack, s, a)
+    n_stack, s, a, beta_hidden = request.param
+    nets, params = training_networks(n_stack, s, a, beta_hidden)
+    return (n_stack, s, a, beta_hidden), nets, params
 
 
 def test_param_counts_and_kernel_shapes(built):
-    (n_stack, s, a), nets, params = built
-    expected = N.expected_param_counts(n_stack, s, a)
+    (n_stack, s, a, beta_hidden), nets, params = built
+    expected = expected_param_counts(n_stack, s, a, beta_hidden=beta_hidden)
     assert set(expected) == set(N.Networks._fields) == set(params)
-    for name, kernels in spec_kernel_shapes(n_stack, s, a).items():
-        assert N.param_count(params[name]) == expected[name], name
+    assert nets.beta.hidden == tuple(beta_hidden)
+    for name, kernels in spec_kernel_shapes(n_stack, s, a, beta_hidden=beta_hidden).items():
+        assert param_count(params[name]) == expected[name], name
         flat = {
             "/".join(k.key for k in path[:-1]): tuple(leaf.shape)
             for path, leaf in jax.tree_util.tree_flatten_with_path(params[name]["params"])[0]
@@ -97,16 +141,18 @@ def test_param_counts_and_kernel_shapes(built):
 
 def test_expected_counts_by_hand():
     # a few totals worked out by hand for n_stack=3, S=20, A=6
-    e = N.expected_param_counts(3, 20, 6)
+    e = expected_param_counts(3, 20, 6)
     assert e["beta"] == 26 * 128 + 128 + 128 * 256 + 256 + 256 * 32 + 32 + 32 * 26 + 26
+    assert expected_param_counts(3, 20, 6, beta_hidden=(128, 512, 32))["beta"] == \
+        26 * 128 + 128 + 128 * 512 + 512 + 512 * 32 + 32 + 32 * 26 + 26
     assert e["policy"] == 20 * 128 + 128 + 128 * 512 + 512 + 2 * (512 * 128 + 128 + 128 * 6 + 6)
     assert e["alpha"] == (9 * 32 + 32 * 64 + 64 * 128 + 128 * 256 + 256 * 1024) * 25 + (32 + 64 + 128 + 256 + 1024) + (
         1024 * 256 + 256 + 256 * 32 + 32 + 32 * 30 + 30)
 
 
 def test_output_shapes_b2(built):
-    (n_stack, s, a), nets, params = built
-    inputs = N.network_inputs(n_stack, s, a, batch=2)
+    (n_stack, s, a, _), nets, params = built
+    inputs = network_inputs(n_stack, s, a, batch=2)
     out = {name: getattr(nets, name).apply(params[name], inputs[name]) for name in N.Networks._fields}
     assert out["alpha"].shape == (2, 30)
     assert out["beta"].shape == (2, s + a)
@@ -120,11 +166,8 @@ def test_output_shapes_b2(built):
 
 def test_same_param_tree_for_every_impl():
     key = jax.random.PRNGKey(3)
-    trees = {}
-    for impl in ("lax", "fast", "auto"):
-        nets = N.make_networks(3, 20, 6, impl=impl)
-        trees[impl] = {n: jax.eval_shape(getattr(nets, n).init, key, x)
-                       for n, x in N.network_inputs(3, 20, 6).items() if n in ("alpha", "omega")}
+    trees = {impl: jax.eval_shape(lambda: training_networks(3, 20, 6, impl=impl, key=key)[1])
+             for impl in ("lax", "fast", "auto")}
     assert shapes(trees["lax"]) == shapes(trees["fast"]) == shapes(trees["auto"])
     # and the same values: a checkpoint works with either impl
     pa = N.Alpha(init="torch", impl="lax").init(key, jnp.zeros((1, 64, 64, 9)))
@@ -410,6 +453,11 @@ def test_policy_clamps_log_std():
     assert np.all(np.abs(np.asarray(log_std)) < 2)  # unclamped at init
 
 
+def sample_action(mu, log_std, key):
+    """A reparametrised tanh-Gaussian sample from a key (as xsrl.act draws its noise)."""
+    return N.tanh_gaussian(mu, log_std, jax.random.normal(key, mu.shape, mu.dtype))
+
+
 def np_tanh_gaussian_logpdf(a, mu, log_std):
     """Exact log-density of a = tanh(x), x ~ N(mu, sigma^2) (change of variables), float64."""
     a, mu, log_std = (np.asarray(v, np.float64) for v in (a, mu, log_std))
@@ -424,7 +472,7 @@ def test_sample_action_log_prob_and_reparametrisation():
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(21), 3)
     mu = 0.5 * jax.random.normal(k1, (b, a_dim))
     log_std = jax.random.uniform(k2, (b, a_dim), minval=-2.0, maxval=-0.5)
-    act, logp = N.sample_action(mu, log_std, k3)
+    act, logp = sample_action(mu, log_std, k3)
     assert act.shape == (b, a_dim) and logp.shape == (b,)
     assert act.dtype == jnp.float32 and logp.dtype == jnp.float32
     assert np.all(np.abs(np.asarray(act)) < 1)
@@ -434,14 +482,14 @@ def test_sample_action_log_prob_and_reparametrisation():
     assert np.all(np.abs(np.asarray(logp, np.float64) - ref) <= 2e-4 + 1.5 * slack)
     assert np.max(np.abs(np.asarray(logp) - ref)) > 0  # not trivially identical code
     # deterministic given the key; different keys differ
-    np.testing.assert_array_equal(np.asarray(N.sample_action(mu, log_std, k3)[0]), np.asarray(act))
-    assert not np.allclose(np.asarray(N.sample_action(mu, log_std, k1)[0]), np.asarray(act))
+    np.testing.assert_array_equal(np.asarray(sample_action(mu, log_std, k3)[0]), np.asarray(act))
+    assert not np.allclose(np.asarray(sample_action(mu, log_std, k1)[0]), np.asarray(act))
     # reparametrisation: da/dmu = 1 - tanh(x)^2 = 1 - a^2, gradients reach mu and log_std through the sample
-    g_mu = jax.grad(lambda m: jnp.sum(N.sample_action(m, log_std, k3)[0]))(mu)
+    g_mu = jax.grad(lambda m: jnp.sum(sample_action(m, log_std, k3)[0]))(mu)
     np.testing.assert_allclose(np.asarray(g_mu), 1 - np.asarray(act) ** 2, rtol=1e-5, atol=1e-6)
-    g_ls = jax.grad(lambda ls: jnp.sum(N.sample_action(mu, ls, k3)[0]))(log_std)
+    g_ls = jax.grad(lambda ls: jnp.sum(sample_action(mu, ls, k3)[0]))(log_std)
     assert np.all(np.isfinite(np.asarray(g_ls))) and np.any(np.asarray(g_ls) != 0)
-    g_lp = jax.grad(lambda m: jnp.sum(N.sample_action(m, log_std, k3)[1]))(mu)
+    g_lp = jax.grad(lambda m: jnp.sum(sample_action(m, log_std, k3)[1]))(mu)
     assert np.all(np.isfinite(np.asarray(g_lp))) and np.any(np.asarray(g_lp) != 0)
 
 
@@ -449,14 +497,13 @@ def test_sample_action_distribution():
     # x = atanh(a) is N(mu, sigma^2); extreme log_std keeps actions strictly inside (-1, 1) in float32
     mu = jnp.array([[0.3, -1.0]] * 20000)
     log_std = jnp.array([[-1.0, 0.0]] * 20000)
-    act, logp = N.sample_action(mu, log_std, jax.random.PRNGKey(0))
+    act, logp = sample_action(mu, log_std, jax.random.PRNGKey(0))
     x = np.arctanh(np.clip(np.asarray(act, np.float64), -1 + 1e-7, 1 - 1e-7))
     np.testing.assert_allclose(x.mean(0), [0.3, -1.0], atol=0.03)
     np.testing.assert_allclose(x.std(0), np.exp([-1.0, 0.0]), rtol=0.03)
-    a_sat, lp_sat = N.sample_action(jnp.zeros((1000, 2)), jnp.full((1000, 2), 2.0), jax.random.PRNGKey(1))
+    a_sat, lp_sat = sample_action(jnp.zeros((1000, 2)), jnp.full((1000, 2), 2.0), jax.random.PRNGKey(1))
     assert np.all(np.abs(np.asarray(a_sat)) <= 1) and np.all(np.isfinite(np.asarray(lp_sat)))
-    np.testing.assert_allclose(np.asarray(N.deterministic_action(mu[:1])), np.tanh([[0.3, -1.0]]), rtol=1e-6)
-
+    
 
 @pytest.mark.parametrize(
     ("xs", "ks", "strides", "padding", "lhs_dilation"),

@@ -16,7 +16,7 @@ import numpy as np
 import optax
 import pytest
 
-from xsrl_jax import rae, transfer
+from xsrl_jax import rae, representations, sac, transfer, xsrl
 from xsrl_jax.logging import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -83,8 +83,8 @@ def _fake_gt_policy_run(path):
     """A transfer run directory holding an (untrained) ground-truth SAC policy of the pendulum."""
     path.mkdir()
     json.dump({"env": {"name": "pendulum"}, "repr": {"name": "ground_truth"}}, open(path / "config.json", "w"))
-    params, _ = transfer.policy_template(5, 1)
-    transfer.save_policy(str(path), params, {"obs_size": 5, "action_size": 1, "hidden": [128, 512, 128],
+    params, _ = sac.policy_template(5, 1)
+    sac.save_policy(str(path), params, {"obs_size": 5, "action_size": 1, "hidden": [128, 512, 128],
                                              "normalize": True})
     return str(path)
 
@@ -114,7 +114,7 @@ def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
     untimed = [[{k: v for k, v in m.items() if k != "steps_per_s"} for m in read_metrics(str(d))]
                for d in (run_dir, cut)]
     assert len(untimed[0]) == 2 and untimed[0] == untimed[1]
-    env = transfer.make_task_env("pendulum")
+    env = representations.make_task_env("pendulum")
     a, b = rae.load_encoder(str(run_dir), env), rae.load_encoder(str(cut), env)
     assert a["epoch"] == b["epoch"] == 2
     for x, y in zip(jax.tree.leaves(a["params"]), jax.tree.leaves(b["params"])):
@@ -126,31 +126,31 @@ def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
     assert m["test/reconstruction_error"] == summary["test_reconstruction_error"]
     assert any(f.startswith("reconstruction") for f in os.listdir(run_dir / "images"))
     # the encoder as the transfer representation; refused for another env / state dimension / as repr=xsrl
-    rep = transfer.make_repr(env, {"name": "rae", "run_dir": str(run_dir)})
-    assert rep.dim == 20 and rep.meta["explor"] is True and transfer._label(rep) == "RAE-explor"
-    renv = transfer.ReprEnv(env, rep)
+    rep = representations.make_repr(env, {"name": "rae", "run_dir": str(run_dir)})
+    assert rep.dim == 20 and rep.meta["explor"] is True and transfer.label(rep) == "RAE-explor"
+    renv = representations.ReprEnv(env, rep)
     assert jax.eval_shape(renv.reset, jax.random.split(jax.random.PRNGKey(0), 2)).obs.shape == (2, 20)
-    with pytest.raises(transfer.ReprError, match="not on 'cheetah'"):
-        transfer.make_repr(transfer.make_task_env("cheetah"), {"name": "rae", "run_dir": str(run_dir)})
-    with pytest.raises(transfer.ReprError, match="state dimension 20"):
-        transfer.make_repr(env, {"name": "rae", "run_dir": str(run_dir), "state_dim": 30})
-    with pytest.raises(transfer.ReprError, match="use repr=rae"):
-        transfer.make_repr(env, {"name": "xsrl", "run_dir": str(run_dir)})
+    with pytest.raises(representations.ReprError, match="not on 'cheetah'"):
+        representations.make_repr(representations.make_task_env("cheetah"), {"name": "rae", "run_dir": str(run_dir)})
+    with pytest.raises(representations.ReprError, match="state dimension 20"):
+        representations.make_repr(env, {"name": "rae", "run_dir": str(run_dir), "state_dim": 30})
+    with pytest.raises(representations.ReprError, match="use repr=rae"):
+        representations.make_repr(env, {"name": "xsrl", "run_dir": str(run_dir)})
 
 
 def test_maze_random_actions_are_redrawn_until_none_hits_a_wall():
-    class Fake:  # "a wall" wherever a_0 > 0
-        @staticmethod
-        def bump(state, a):
-            return a[0] > 0.0
+    def bumps(a):  # "a wall" wherever a_0 > 0
+        return a[:, 0] > 0.0
+
+    def draw(k):
+        return jax.random.uniform(k, (4, 2), minval=-1.0, maxval=1.0), jnp.zeros((4, 2))
 
     a0 = jnp.array([[0.5, 0.0], [-0.5, 0.0], [0.9, 0.9], [-0.1, 1.0]])
-    a, unresolved = rae.resample_bumps(Fake, jnp.zeros(4), a0, jax.random.PRNGKey(0))
+    a, _, _, unresolved = xsrl.resample_bumps(bumps, draw, a0, a0, jax.random.PRNGKey(0), 500)
     assert int(unresolved) == 0 and bool(jnp.all(a[:, 0] <= 0)) and bool(jnp.all(jnp.abs(a) <= 1))
     np.testing.assert_array_equal(a[jnp.array([1, 3])], a0[jnp.array([1, 3])])  # the free ones are kept
-    _, unresolved = rae.resample_bumps(type("Wall", (), {"bump": staticmethod(lambda s, a: a[0] < 9)}), jnp.zeros(4),
-                                       a0, jax.random.PRNGKey(0), max_tries=3)
-    assert int(unresolved) == 4
+    _, _, rounds, unresolved = xsrl.resample_bumps(lambda a: a[:, 0] < 9, draw, a0, a0, jax.random.PRNGKey(0), 3)
+    assert int(unresolved) == 4 and int(rounds) == 3
     # the maze's RAE-explor: random starts, 50..81-step episodes, bump-free random actions (traced, not compiled)
     cfg = rae.RAEConfig(num_envs=2, epoch_steps=1, explor=True)
     venv = rae.make_env({"name": "maze"}, cfg)

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from xsrl_jax import evaluate, host, train, xsrl
+from xsrl_jax import evaluate, host, runs, train, xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError
 from xsrl_jax.logging import read_metrics
 
@@ -44,9 +44,9 @@ def _config(run_dir, overrides):
 
 def _leaves(run_dir, epoch):
     cfg = json.load(open(os.path.join(run_dir, "config.json")))
-    xcfg = train.algo_config(cfg["algo"], cfg["num_envs"])
+    xcfg = runs.algo_config(cfg["algo"], cfg["num_envs"])
     if cfg["env"]["name"] in host.HOST_ENVS:
-        venv = train.make_env(cfg["env"], cfg["num_envs"])
+        venv = runs.make_env(cfg["env"], cfg["num_envs"])
         template = host.init_carry(venv, xcfg, xsrl.Spec(venv.config.n_stack, venv.action_size),
                                    jax.random.PRNGKey(0))
         venv.close()
@@ -121,7 +121,7 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
     lb = [m["train/loss_next_obs"] for m in read_metrics(str(killed))]
     assert la == lb[:2]
     # the in-process runs (uninterrupted, refused, resumed) traced and compiled the epoch once
-    progs = train.programs(_config(full, SMALL)["env"], train.algo_config(_config(full, SMALL)["algo"], 2))
+    progs = train.programs(_config(full, SMALL)["env"], runs.algo_config(_config(full, SMALL)["algo"], 2))
     assert progs.epoch._cache_size() == 1 and progs.learner._cache_size() == 1 and progs.start._cache_size() == 1
 
 
@@ -131,7 +131,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     train.run(cfg)
     # poison the saved omega so that the next epoch's loss is NaN
     ck = Checkpointer(str(run_dir / "checkpoints"))
-    xcfg = train.algo_config(cfg["algo"], cfg["num_envs"])
+    xcfg = runs.algo_config(cfg["algo"], cfg["num_envs"])
     carry, meta = ck.restore(train.programs(cfg["env"], xcfg).init(jax.random.PRNGKey(0)))
     omega = jax.tree.map(lambda x: x * np.nan, carry.xsrl.omega)
     ck.save(1, carry.replace(xsrl=carry.xsrl.replace(omega=omega)), meta)
@@ -148,11 +148,11 @@ def test_bad_configs_fail_before_compiling(tmp_path):
     p = _cli(["algo=xsrl_full"], tmp_path / "bad3", check=False, timeout=120)
     assert p.returncode != 0 and "xsrl_maxent" in p.stderr
     with pytest.raises(ValueError, match=r"unknown algo option.*'w_lpbb'.*w_lpb"):
-        train.algo_config({"name": "xsrl", "w_lpbb": 1.0}, 32)
+        runs.algo_config({"name": "xsrl", "w_lpbb": 1.0}, 32)
     with pytest.raises(ValueError, match=r"unknown env 'hopper'"):
-        train.make_env({"name": "hopper"}, 2)
+        runs.make_env({"name": "hopper"}, 2)
     with pytest.raises(ValueError, match=r"unknown option.*'substep'"):
-        train.make_env({"name": "pendulum", "options": {"substep": 2}}, 2)
+        runs.make_env({"name": "pendulum", "options": {"substep": 2}}, 2)
     with pytest.raises(FileNotFoundError, match="not an XSRL run directory"):
         evaluate.evaluate_run(str(tmp_path / "nowhere"))
 
@@ -160,22 +160,22 @@ def test_bad_configs_fail_before_compiling(tmp_path):
 def test_runs_of_one_config_share_their_programs():
     """(Last in the file: it pushes the SMALL config's programs out of the LRU, which the tests above share.)"""
     env = {"name": "pendulum", "options": {}}
-    a = train.algo_config({"name": "xsrl", "state_dim": 20}, 2)
+    a = runs.algo_config({"name": "xsrl", "state_dim": 20}, 2)
     progs = train.programs(env, a)
-    same = train.algo_config({"state_dim": 20, "name": "xsrl"}, 2)  # equal configs, other objects and key order
+    same = runs.algo_config({"state_dim": 20, "name": "xsrl"}, 2)  # equal configs, other objects and key order
     assert train.programs({"options": {}, "name": "pendulum"}, same) is progs
-    assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 21}, 2)) is not progs
-    assert train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 20}, 4)) is not progs
+    assert train.programs(env, runs.algo_config({"name": "xsrl", "state_dim": 21}, 2)) is not progs
+    assert train.programs(env, runs.algo_config({"name": "xsrl", "state_dim": 20}, 4)) is not progs
     assert train.programs({"name": "pendulum", "options": {"n_stack": 2}}, a) is not progs
     # the learner's init (parameters, optimiser states) depends on the networks only: a config of other batch size
     # and schedules lowers to the same program (one compile through the persistent cache), another state_dim not
     key = jax.random.PRNGKey(0)
-    hlo = lambda n, **algo: train.programs(env, train.algo_config({"name": "xsrl", **algo}, n)).learner.lower(  # noqa
+    hlo = lambda n, **algo: train.programs(env, runs.algo_config({"name": "xsrl", **algo}, n)).learner.lower(  # noqa
         key).as_text()
     assert hlo(4, state_dim=20, pi_batch_size=16, min_pi_update=128, epoch_steps=256) == hlo(2, state_dim=20) != \
         hlo(2, state_dim=21)
     for n in range(train.PROGRAMS_KEPT):  # the oldest configs are dropped
-        train.programs(env, train.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
+        train.programs(env, runs.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
     assert train.programs(env, a) is not progs
     assert train._programs.cache_info().currsize == train.PROGRAMS_KEPT
     with pytest.raises(ValueError, match="unknown env 'hopper'"):

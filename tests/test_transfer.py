@@ -17,8 +17,8 @@ import pytest
 
 import envs_mjx
 from envs_mjx.pendulum import Pendulum
-from xsrl_jax import brax_compat, transfer, xsrl
-from xsrl_jax.transfer import ReprEnv, ReprError
+from xsrl_jax import brax_compat, representations, sac, transfer, xsrl
+from xsrl_jax.representations import ReprEnv, ReprError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # the small XSRL of tests/test_train.py (its compiled programs are shared through the persistent cache)
@@ -66,11 +66,11 @@ def test_score_normalisation_constants():
 def test_xsrl_wrapper_carries_the_state_as_spec_6_3(xsrl_run):
     """A scripted episode through the horizon: s_0 = phi(o_0, eps, 0); s_{t+1} = phi(o_t, s_t, a_t) with the
     previous observation; at the automatic reset s <- phi(o_0', eps', 0); the observation is s itself."""
-    env = transfer.make_task_env("pendulum", task_horizon=3)
-    rep = transfer.make_repr(env, {"name": "xsrl", "run_dir": xsrl_run})
+    env = representations.make_task_env("pendulum", task_horizon=3)
+    rep = representations.make_repr(env, {"name": "xsrl", "run_dir": xsrl_run})
     renv = ReprEnv(env, rep)
-    loaded = transfer.load_xsrl(xsrl_run, env)
-    nets, xcfg, phi = loaded["nets"], loaded["xcfg"], loaded["phi"]
+    loaded = representations.load_xsrl(xsrl_run, env)
+    nets, xcfg, phi = loaded.nets, loaded.xcfg, loaded.carry.xsrl.phi
     assert renv.observation_size == 20 and rep.meta["epoch"] == 1 and rep.meta["algo"] == "xsrl"
     o = lambda pix: xsrl.pixels_to_input(jnp.asarray(pix)[None])  # noqa: E731
 
@@ -117,14 +117,15 @@ class _GoalPendulum(Pendulum):
 def test_every_representation_has_its_shape(xsrl_run):
     key = jax.random.PRNGKey(0)
     shapes = {}
-    envs = {False: transfer.make_task_env("pendulum", pixels=False), True: transfer.make_task_env("pendulum")}
+    envs = {False: representations.make_task_env("pendulum", pixels=False),
+            True: representations.make_task_env("pendulum")}
     sizes = envs[True].observation_size
     obs = {k: jax.ShapeDtypeStruct(v, jnp.uint8 if k == "pixels" else jnp.float32) for k, v in sizes.items()}
     a = jax.ShapeDtypeStruct((1,), jnp.float32)
     for cfg, pixels in [({"name": "ground_truth"}, False), ({"name": "position"}, False),
                         ({"name": "open_loop"}, False), ({"name": "random_network"}, True),
                         ({"name": "xsrl", "run_dir": xsrl_run}, True)]:
-        rep = transfer.make_repr(envs[pixels], cfg, key)
+        rep = representations.make_repr(envs[pixels], cfg, key)
         assert rep.pixels == pixels
         feat, s = jax.eval_shape(rep.reset, rep.frozen, obs, key)
         feat2, s2 = jax.eval_shape(rep.step, rep.frozen, obs, s, a, obs, key)
@@ -142,92 +143,92 @@ def test_every_representation_has_its_shape(xsrl_run):
     assert after.info["repr_s"].shape == (3, 20)
     # the paper's N(0, 0.02) init: kernels of std 0.02, zero biases; any state_dim
     env = envs[True]
-    rep = transfer.random_network_repr(env, 30, "normal", key)
+    rep = representations.random_network_repr(env, 30, "normal", key)
     assert rep.dim == 30 and rep.pixels
     kern = np.concatenate([np.ravel(x) for p, x in jax.tree_util.tree_flatten_with_path(rep.frozen)[0]
                            if "kernel" in jax.tree_util.keystr(p)])
     assert abs(kern.std() - 0.02) < 1e-3
     # the state baselines read the env's vectors; a goal is appended whenever the env's observation has one
     genv = _GoalPendulum(envs_mjx.default_config("pendulum", "task"))
-    renv = ReprEnv(genv, transfer.make_repr(genv, {"name": "ground_truth"}))
+    renv = ReprEnv(genv, representations.make_repr(genv, {"name": "ground_truth"}))
     assert renv.has_goal and renv.observation_size == 7
     assert jax.eval_shape(renv.reset, key).obs.shape == (7,)
     obs = {"ground_truth": jnp.arange(10.0).reshape(2, 5), "goal": jnp.array([[0.25, -0.5], [1.0, 2.0]])}
     np.testing.assert_array_equal(renv._features(obs["ground_truth"], obs),
                                   [[0, 1, 2, 3, 4, 0.25, -0.5], [5, 6, 7, 8, 9, 1.0, 2.0]])
     # the maze: its goal follows the state, and the SAC discount is 0.99 (no action repeat)
-    maze = transfer.make_task_env("maze", pixels=False)
-    renv = ReprEnv(maze, transfer.make_repr(maze, {"name": "ground_truth"}))
+    maze = representations.make_task_env("maze", pixels=False)
+    renv = ReprEnv(maze, representations.make_repr(maze, {"name": "ground_truth"}))
     assert renv.has_goal and renv.observation_size == 5 and renv.horizon == 100
     st = jax.eval_shape(lambda k: renv.step(renv.reset(k), jnp.zeros((2, 2))), jax.random.split(key, 2))
-    assert st.obs.shape == (2, 5) and transfer.SACConfig().discount(maze.config.action_repeat) == 0.99
+    assert st.obs.shape == (2, 5) and sac.SACConfig().discount(maze.config.action_repeat) == 0.99
     # pendulum-only 'position' is refused where the env has none
     with pytest.raises(ReprError, match="position"):
-        transfer.make_repr(transfer.make_task_env("cheetah", pixels=False), {"name": "position"})
+        representations.make_repr(representations.make_task_env("cheetah", pixels=False), {"name": "position"})
     with pytest.raises(ReprError, match="valid"):
-        transfer.make_repr(env, {"name": "pixels"})
+        representations.make_repr(env, {"name": "pixels"})
 
 
 def test_refuses_missing_or_mismatched_run_directories(xsrl_run, tmp_path):
-    env = transfer.make_task_env("pendulum")
+    env = representations.make_task_env("pendulum")
     with pytest.raises(ReprError, match="does not exist"):
-        transfer.make_repr(env, {"name": "xsrl", "run_dir": str(tmp_path / "nowhere")})
+        representations.make_repr(env, {"name": "xsrl", "run_dir": str(tmp_path / "nowhere")})
     (tmp_path / "empty").mkdir()
     with pytest.raises(ReprError, match="not a XSRL run directory"):
-        transfer.make_repr(env, {"name": "xsrl", "run_dir": str(tmp_path / "empty")})
+        representations.make_repr(env, {"name": "xsrl", "run_dir": str(tmp_path / "empty")})
     with pytest.raises(ReprError, match="needs repr.run_dir"):
-        transfer.make_repr(env, {"name": "xsrl", "run_dir": None})
+        representations.make_repr(env, {"name": "xsrl", "run_dir": None})
     # wrong env
     with pytest.raises(ReprError, match="trained on env 'pendulum', not on 'cheetah'"):
-        transfer.make_repr(transfer.make_task_env("cheetah"), {"name": "xsrl", "run_dir": xsrl_run})
+        representations.make_repr(representations.make_task_env("cheetah"), {"name": "xsrl", "run_dir": xsrl_run})
     # wrong state dimension: asked for another one, or a config.json that does not match its checkpoint
     with pytest.raises(ReprError, match="state dimension 20, not the requested repr.state_dim=30"):
-        transfer.make_repr(env, {"name": "xsrl", "run_dir": xsrl_run, "state_dim": 30})
+        representations.make_repr(env, {"name": "xsrl", "run_dir": xsrl_run, "state_dim": 30})
     bad = tmp_path / "edited"
     shutil.copytree(xsrl_run, bad)
     cfg = json.load(open(bad / "config.json"))
     cfg["algo"]["state_dim"] = 30
     json.dump(cfg, open(bad / "config.json", "w"))
     with pytest.raises(ReprError, match=r"does not match its config.json.*incompatible leaf"):
-        transfer.make_repr(env, {"name": "xsrl", "run_dir": str(bad)})
+        representations.make_repr(env, {"name": "xsrl", "run_dir": str(bad)})
     shutil.rmtree(bad / "checkpoints")
     with pytest.raises(ReprError, match="has no checkpoint"):
-        transfer.make_repr(env, {"name": "xsrl", "run_dir": str(bad)})
+        representations.make_repr(env, {"name": "xsrl", "run_dir": str(bad)})
     with pytest.raises(ReprError, match="not an RAE run directory"):
-        transfer.make_repr(env, {"name": "rae", "run_dir": xsrl_run})
+        representations.make_repr(env, {"name": "rae", "run_dir": xsrl_run})
     with pytest.raises(ReprError, match=r"unknown option.*'run_dirr'"):
-        transfer.make_repr(env, {"name": "xsrl", "run_dirr": xsrl_run})
+        representations.make_repr(env, {"name": "xsrl", "run_dirr": xsrl_run})
     with pytest.raises(ValueError, match=r"unknown sac option.*'lr'"):
-        transfer.sac_config({"lr": 1e-3})
+        sac.sac_config({"lr": 1e-3})
 
 
 @pytest.mark.slow
 def test_sac_on_ground_truth_pendulum_improves(tmp_path):
     """Brax SAC with the original's networks on the 5-d ground truth: 50-decision episodes, 4,000 env steps."""
-    env = transfer.make_task_env("pendulum", pixels=False, task_horizon=50)
-    renv = ReprEnv(env, transfer.make_repr(env, {"name": "ground_truth"}))
-    sac = transfer.SACConfig(num_timesteps=4000, num_envs=16, grad_updates_per_step=8, min_replay_size=800,
-                             max_replay_size=4000, num_evals=1, num_eval_envs=16)
+    env = representations.make_task_env("pendulum", pixels=False, task_horizon=50)
+    renv = ReprEnv(env, representations.make_repr(env, {"name": "ground_truth"}))
+    scfg = sac.SACConfig(num_timesteps=4000, num_envs=16, grad_updates_per_step=8, min_replay_size=800,
+                         max_replay_size=4000, num_evals=1, num_eval_envs=16)
     curve = []
-    make_policy, params, _ = transfer.train_sac(renv, sac, 0, lambda s, m: curve.append((s, m)))
+    make_policy, params, _ = sac.train_sac(renv, scfg, 0, lambda s, m: curve.append((s, m)))
     (steps, metrics), = curve  # num_evals=1: one evaluation, after training (one compile less)
     after = metrics["eval/episode_score"]
     # 16 deterministic episodes of 50 decisions from the hanging start (theta = pi +- 0.3): a policy that does not
     # swing the pole up scores <= 4 * 50 * cos(pi - 0.3) = -191 (the untrained one: about -198)
     assert steps >= 4000 and after > -120, after
-    assert transfer.gradient_steps(sac, steps) == (4000 - 800) // 16 * 8
+    assert sac.gradient_steps(scfg, steps) == (4000 - 800) // 16 * 8
     assert np.isclose(metrics["eval/episode_score"], metrics["eval/episode_reward"])  # the pendulum's score
     # the policy saved by a run is what RAE-explor loads
     run_dir = tmp_path / "gt"
     run_dir.mkdir()
     json.dump({"env": {"name": "pendulum"}, "repr": {"name": "ground_truth"}}, open(run_dir / "config.json", "w"))
-    transfer.save_policy(str(run_dir), params, {"obs_size": 5, "action_size": 1, "hidden": [128, 512, 128]})
-    policy, _ = transfer.load_policy(str(run_dir), deterministic=True, env_name="pendulum", repr_name="ground_truth")
+    sac.save_policy(str(run_dir), params, {"obs_size": 5, "action_size": 1, "hidden": [128, 512, 128]})
+    policy, _ = sac.load_policy(str(run_dir), deterministic=True, env_name="pendulum", repr_name="ground_truth")
     obs = jnp.ones((3, 5))
     mine = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))[0]
     np.testing.assert_allclose(policy(obs, jax.random.PRNGKey(0)), mine, rtol=1e-6)
     with pytest.raises(ReprError, match="uses repr 'ground_truth', not 'position'"):
-        transfer.load_policy(str(run_dir), env_name="pendulum", repr_name="position")
+        sac.load_policy(str(run_dir), env_name="pendulum", repr_name="position")
 
 
 @pytest.mark.slow

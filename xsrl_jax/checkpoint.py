@@ -20,9 +20,7 @@ restored silently with wrong values).
 
 from __future__ import annotations
 
-import hashlib
 import json
-import math
 import os
 import re
 import shutil
@@ -33,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from xsrl_jax import ckpt_files as cf
+
 __all__ = ["CheckpointError", "Checkpointer"]
 
 _FORMAT = "xsrl_jax.checkpoint/1"
@@ -42,133 +42,10 @@ _STATE = "state"
 _TMP_PREFIX = ".tmp-"
 _TRASH_PREFIX = ".trash-"
 _STEP_RE = re.compile(r"^\d+$")
-_PY_SCALARS = (bool, int, float, complex)
 
 
 class CheckpointError(RuntimeError):
     """Any failure to save, find, verify or restore a checkpoint."""
-
-
-# ----------------------------------------------------------------------------- leaf specs
-
-
-def _is_key_array(x) -> bool:
-    return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
-
-
-def _is_empty(x) -> bool:
-    return not isinstance(x, _PY_SCALARS) and math.prod(getattr(x, "shape", ())) == 0
-
-
-def _leaf_spec(path: str, x) -> dict:
-    if isinstance(x, _PY_SCALARS):
-        return {"path": path, "kind": "py", "shape": [], "dtype": type(x).__name__}
-    if isinstance(x, jax.Array):
-        return {"path": path, "kind": "jax", "shape": list(x.shape), "dtype": str(x.dtype)}
-    if isinstance(x, (np.ndarray, np.generic)):
-        return {"path": path, "kind": "np", "shape": list(np.shape(x)), "dtype": str(np.asarray(x).dtype)}
-    raise TypeError(f"unsupported leaf type {type(x).__name__} at {path or '<root>'}")
-
-
-def _flatten(tree) -> tuple[list[str], list[Any], Any]:
-    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(tree)
-    paths = [jax.tree_util.keystr(p) for p, _ in leaves_with_path]
-    return paths, [x for _, x in leaves_with_path], treedef
-
-
-def _fmt(spec: dict) -> str:
-    if spec["kind"] == "py":
-        return f"python {spec['dtype']}"
-    return f"shape {tuple(spec['shape'])} dtype {spec['dtype']}"
-
-
-def _scalar_kind_ok(py_type: str, dtype: str) -> bool:
-    """A python scalar leaf is compatible with a 0-d array of the same kind (jit turns ints into arrays)."""
-    try:
-        dt = jnp.dtype(dtype)  # "key<fry>" etc. are not numpy dtypes
-    except TypeError:
-        return False
-    if py_type == "bool":
-        return dt == np.bool_
-    if py_type == "int":
-        return jax.dtypes.issubdtype(dt, np.integer)
-    if py_type == "float":
-        return jax.dtypes.issubdtype(dt, np.floating)
-    if py_type == "complex":
-        return jax.dtypes.issubdtype(dt, np.complexfloating)
-    return False
-
-
-def _compatible(saved: dict, want: dict) -> bool:
-    if saved["kind"] == "py" and want["kind"] == "py":
-        return saved["dtype"] == want["dtype"]
-    if saved["kind"] == "py":
-        return want["shape"] == [] and _scalar_kind_ok(saved["dtype"], want["dtype"])
-    if want["kind"] == "py":
-        return saved["shape"] == [] and _scalar_kind_ok(want["dtype"], saved["dtype"])
-    return saved["shape"] == want["shape"] and saved["dtype"] == want["dtype"]
-
-
-# ----------------------------------------------------------------------------- meta / files
-
-
-def _json_exact(a, b) -> bool:
-    """Strict structural equality that also checks JSON types (and treats NaN == NaN)."""
-    if type(a) is not type(b):
-        return False
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(_json_exact(a[k], b[k]) for k in a)
-    if isinstance(a, list):
-        return len(a) == len(b) and all(_json_exact(x, y) for x, y in zip(a, b))
-    if isinstance(a, float) and math.isnan(a):
-        return math.isnan(b)
-    return a == b
-
-
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _list_files(root: str) -> list[str]:
-    out = []
-    for dirpath, _, files in os.walk(root):
-        for name in files:
-            out.append(os.path.relpath(os.path.join(dirpath, name), root).replace(os.sep, "/"))
-    return sorted(out)
-
-
-def _write_json_synced(path: str, obj) -> None:
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump(obj, f, indent=1, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def _fsync_dir(path: str) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:  # EPERM: exists, owned by someone else
-        return True
-    return True
 
 
 # ----------------------------------------------------------------------------- checkpointer
@@ -240,7 +117,7 @@ class Checkpointer:
             return
         for n in names:
             m = re.match(r"^\.(?:tmp|trash)-\d+-(\d+)-[0-9a-f]+$", n)
-            if m and (int(m.group(1)) == os.getpid() or not _pid_alive(int(m.group(1)))):
+            if m and (int(m.group(1)) == os.getpid() or not cf.pid_alive(int(m.group(1)))):
                 shutil.rmtree(os.path.join(self.directory, n), ignore_errors=True)
 
     def _discard(self, step: int) -> None:
@@ -263,15 +140,15 @@ class Checkpointer:
             raise self._err(step, f"meta must be a dict, got {type(meta).__name__}")
         try:
             meta_text = json.dumps(meta, sort_keys=True)
-            meta_exact = _json_exact(json.loads(meta_text), meta)
+            meta_exact = cf.json_exact(json.loads(meta_text), meta)
         except (TypeError, ValueError) as e:
             raise self._err(step, f"meta is not JSON-serialisable: {e}") from e
         if not meta_exact:
             raise self._err(step, "meta would not round-trip exactly through JSON (use str keys, lists, JSON scalars)")
 
-        paths, leaves, treedef = _flatten(state)
+        paths, leaves, treedef = cf.flatten(state)
         try:
-            specs = [_leaf_spec(p, x) for p, x in zip(paths, leaves)]
+            specs = [cf.leaf_spec(p, x) for p, x in zip(paths, leaves)]
         except TypeError as e:
             raise self._err(step, f"cannot save state: {e}") from e
 
@@ -280,21 +157,21 @@ class Checkpointer:
         tmp = os.path.join(self.directory, f"{_TMP_PREFIX}{step}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
         try:
             os.makedirs(tmp)
-            if any(not _is_empty(x) for x in leaves):
+            if any(not cf.is_empty(x) for x in leaves):
                 import orbax.checkpoint as ocp
 
                 # orbax refuses zero-size arrays: they are saved as empty nodes (their shape is in the manifest)
-                stored = jax.tree_util.tree_unflatten(treedef, [None if _is_empty(x) else x for x in leaves])
+                stored = jax.tree_util.tree_unflatten(treedef, [None if cf.is_empty(x) else x for x in leaves])
                 self._orbax().save(os.path.join(tmp, _STATE), args=ocp.args.StandardSave(stored))
             with open(os.path.join(tmp, _META), "w", encoding="utf-8") as f:
                 f.write(meta_text)
                 f.flush()
                 os.fsync(f.fileno())
-            files = {rel: {"size": os.path.getsize(os.path.join(tmp, rel)), "sha256": _sha256(os.path.join(tmp, rel))}
-                     for rel in _list_files(tmp)}
+            files = {rel: {"size": os.path.getsize(os.path.join(tmp, rel)), "sha256": cf.sha256(os.path.join(tmp, rel))}
+                     for rel in cf.list_files(tmp)}
             manifest = {"format": _FORMAT, "step": step, "treedef": str(treedef), "leaves": specs, "files": files}
-            _write_json_synced(os.path.join(tmp, _MANIFEST), manifest)  # the commit marker, written last
-            _fsync_dir(tmp)
+            cf.write_json_synced(os.path.join(tmp, _MANIFEST), manifest)  # the commit marker, written last
+            cf.fsync_dir(tmp)
 
             final = self._step_dir(step)
             trash = None
@@ -302,7 +179,7 @@ class Checkpointer:
                 trash = os.path.join(self.directory, f"{_TRASH_PREFIX}{step}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
                 os.rename(final, trash)
             os.rename(tmp, final)  # atomic publish
-            _fsync_dir(self.directory)
+            cf.fsync_dir(self.directory)
             if trash is not None:
                 shutil.rmtree(trash, ignore_errors=True)
         except CheckpointError:
@@ -355,7 +232,7 @@ class Checkpointer:
             size = os.path.getsize(p)
             if size != info["size"]:
                 raise self._err(step, f"corrupt: file {rel} has {size} bytes, expected {info['size']} (truncated?)")
-            if _sha256(p) != info["sha256"]:
+            if cf.sha256(p) != info["sha256"]:
                 raise self._err(step, f"corrupt: checksum mismatch in file {rel}")
 
     def _resolve_step(self, step: int | None) -> int:
@@ -391,7 +268,7 @@ class Checkpointer:
         p = os.path.join(self._step_dir(step), _META)
         if not isinstance(info, dict) or not os.path.isfile(p):
             raise self._err(step, f"corrupt: {_META} is missing")
-        if os.path.getsize(p) != info.get("size") or _sha256(p) != info.get("sha256"):
+        if os.path.getsize(p) != info.get("size") or cf.sha256(p) != info.get("sha256"):
             raise self._err(step, f"corrupt: checksum mismatch in file {_META}")
         return self._read_meta_file(step)
 
@@ -408,9 +285,9 @@ class Checkpointer:
         meta = self._read_meta_file(step)
 
         # compatibility with the template: structure first, then shapes/dtypes
-        t_paths, t_leaves, t_treedef = _flatten(template)
+        t_paths, t_leaves, t_treedef = cf.flatten(template)
         try:
-            t_specs = [_leaf_spec(p, x) for p, x in zip(t_paths, t_leaves)]
+            t_specs = [cf.leaf_spec(p, x) for p, x in zip(t_paths, t_leaves)]
         except TypeError as e:
             raise self._err(step, f"bad template: {e}") from e
         saved = manifest["leaves"]
@@ -434,13 +311,13 @@ class Checkpointer:
                 f"first mismatch at leaf #{i}: checkpoint {sp}, template {tp}; {why}",
             )
         for s, t in zip(saved, t_specs):
-            if not _compatible(s, t):
+            if not cf.compatible(s, t):
                 raise self._err(
                     step,
-                    f"incompatible leaf {t['path'] or '<root>'}: checkpoint has {_fmt(s)}, template has {_fmt(t)}",
+                    f"incompatible leaf {t['path'] or '<root>'}: checkpoint has {cf.fmt(s)}, template has {cf.fmt(t)}",
                 )
 
-        empty = [_is_empty(t) for t in t_leaves]  # zero-size leaves: nothing stored, the template leaf is the value
+        empty = [cf.is_empty(t) for t in t_leaves]  # zero-size leaves: nothing stored, the template leaf is the value
         if all(empty):
             return jax.tree_util.tree_unflatten(t_treedef, [self._cast(t, t) for t in t_leaves]), meta
 
@@ -453,7 +330,7 @@ class Checkpointer:
             out = self._orbax().restore(os.path.join(d, _STATE), args=ocp.args.StandardRestore(target_tree))
         except Exception as e:  # noqa: BLE001
             raise self._err(step, f"corrupt: orbax could not read the state ({type(e).__name__}: {e})") from e
-        o_paths, o_leaves, _ = _flatten(out)
+        o_paths, o_leaves, _ = cf.flatten(out)
         if o_paths != [p for p, e in zip(t_paths, empty) if not e]:
             raise self._err(step, "corrupt: orbax restored a different tree structure than recorded in the manifest")
         o_iter = iter(o_leaves)
@@ -463,9 +340,9 @@ class Checkpointer:
                 leaves.append(self._cast(t, t))
                 continue
             x = next(o_iter)
-            got = _leaf_spec(s["path"], x)
+            got = cf.leaf_spec(s["path"], x)
             if got["shape"] != s["shape"] or (s["kind"] != "py" and got["dtype"] != s["dtype"]):
-                raise self._err(step, f"corrupt: leaf {s['path']} restored with {_fmt(got)}, expected {_fmt(s)}")
+                raise self._err(step, f"corrupt: leaf {s['path']} restored with {cf.fmt(got)}, expected {cf.fmt(s)}")
             leaves.append(self._cast(x, t))
         return jax.tree_util.tree_unflatten(t_treedef, leaves), meta
 
@@ -487,7 +364,7 @@ class Checkpointer:
     @staticmethod
     def _cast(x, t):
         """Give the restored leaf ``x`` the kind (python scalar / numpy / jax) of the template leaf ``t``."""
-        if isinstance(t, _PY_SCALARS):
+        if isinstance(t, cf.PY_SCALARS):
             return type(t)(np.asarray(x).item()) if not isinstance(x, type(t)) else x
         if isinstance(t, np.generic):
             return np.asarray(x, dtype=t.dtype)[()]

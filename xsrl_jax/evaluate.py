@@ -23,6 +23,7 @@ import numpy as np
 
 import envs_mjx
 from envs_mjx.base import _check_range as check_range
+from xsrl_jax import runs, xsrl
 
 TESTSET_DECISIONS = 100
 TESTSET_SEED = 115  # spec 8: the original's seed_testDataset
@@ -145,8 +146,6 @@ def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array
     s <- phi(o_t, s, a_t), err += sum_pixels (sigmoid(omega(s)) - o_{t+1})^2 / n_stack; mean over N - 1 transitions.
     Same units as the training loss. (The original draws the noise of s_0; here it is 0, for a deterministic score.)
     """
-    from xsrl_jax import xsrl
-
     obs = jnp.asarray(testset["observations"])
     acts = jnp.asarray(testset["actions"])
     o = xsrl.pixels_to_input(obs)  # [N+1, H, W, C]
@@ -165,35 +164,13 @@ def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array
 
 def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
     """Restores a run's checkpoint and computes its test-set error."""
-    from xsrl_jax import train, xsrl
-    from xsrl_jax.checkpoint import Checkpointer, template
-
-    cfg_path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(cfg_path):
-        raise FileNotFoundError(f"{run_dir} is not an XSRL run directory (no config.json)")
-    with open(cfg_path) as f:
-        cfg = json.load(f)
-    xcfg = train.algo_config(cfg["algo"], int(cfg["num_envs"]))
-    from xsrl_jax import host
-
-    if cfg["env"]["name"] in host.HOST_ENVS:  # maze_bullet: no PyBullet env is started to evaluate its run
-        hc = host.HostConfig()
-        spec = xsrl.Spec(n_stack=hc.n_stack, action_dim=host.ACTION_SIZE, image_size=hc.image_size)
-        target = host.carry_template(int(cfg["num_envs"]), xcfg, spec)
-        ts_name, ts_options = host.testset_of(dict(cfg["env"].get("options") or {}))
-    else:
-        venv = train.make_env(cfg["env"], int(cfg["num_envs"]))
-        spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
-        target = template(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
-        ts_name, ts_options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
-    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
-    carry, meta = ckpt.restore(target, step=epoch)
-    testset = load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
-    err = next_frame_error(xsrl.make_nets(xcfg, spec), carry.xsrl.phi, carry.xsrl.omega, testset, spec.n_stack)
-    out = {"run_dir": run_dir, "epoch": int(meta["epoch"]), "test_next_frame_error": float(err),
+    run = runs.load_xsrl(run_dir, epoch)
+    ts_name, ts_options = run.testset
+    testset = load_or_make_testset(ts_name, run.config.get("testset_dir", "runs/testsets"), ts_options)
+    err = next_frame_error(run.nets, run.carry.xsrl.phi, run.carry.xsrl.omega, testset, run.spec.n_stack)
+    out = {"run_dir": run_dir, "epoch": run.epoch, "test_next_frame_error": float(err),
            "transitions": int(testset["actions"].shape[0] - 1)}
-    with open(os.path.join(run_dir, "eval.json"), "w") as f:
-        json.dump(out, f, indent=1)
+    runs.write_json(os.path.join(run_dir, "eval.json"), out)
     return out
 
 

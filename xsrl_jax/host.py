@@ -92,9 +92,14 @@ def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
     nets = xsrl.make_nets(cfg, spec)
     A = spec.action_dim
     px = xsrl.pixels_to_input
-    act = jax.jit(lambda st, s, k: xsrl.act(nets, cfg, st, s, k, A))
     split4 = jax.jit(lambda k: jax.random.split(k, 4))
     split2 = jax.jit(lambda k: jax.random.split(k, 2))
+
+    def bumps(a):  # the PyBullet envs' own bump test, from the jitted rejection loop
+        return jax.pure_callback(lambda x: henv.vec.bumps(np.asarray(x)),
+                                 jax.ShapeDtypeStruct((henv.num_envs,), jnp.bool_), a)
+
+    choose = jax.jit(lambda st, s, k_act, k_res: xsrl.choose_actions(nets, cfg, st, s, k_act, k_res, A, bumps))
 
     @jax.jit
     def learn(st, s, o_t, a, eps, o_next, o_new, done, k):
@@ -108,23 +113,13 @@ def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
         logs, xys = [], []
         for _ in range(cfg.epoch_steps):
             key, k_act, k_reset, k_res = split4(key)
-            a, eps = act(st, s, k_act)
-            a, eps = np.array(a), np.array(eps)
-            bad = henv.vec.bumps(a)
-            rounds = 0
-            while bad.any() and rounds < cfg.max_resample:  # spec 3.1: re-draw the colliding agents only
-                k_res, k = split2(k_res)
-                a2, e2 = act(st, s, k)
-                a[bad], eps[bad] = np.asarray(a2)[bad], np.asarray(e2)[bad]
-                bad &= henv.vec.bumps(a)
-                rounds += 1
+            a, eps, bump_logs = choose(st, s, k_act, k_res)  # spec 3.1: colliding agents re-drawn
+            a = np.asarray(a)
             obs, _, done, info = henv.vec.step(a)
-            st, s, step_logs = learn(st, s, pixels, jnp.asarray(a), jnp.asarray(eps),
+            st, s, step_logs = learn(st, s, pixels, jnp.asarray(a), eps,
                                      info["last_obs"]["pixels"], obs["pixels"], jnp.asarray(done), k_reset)
             pixels = jnp.asarray(obs["pixels"])
-            step_logs = dict(step_logs)
-            step_logs.update({"bump/resample_rounds": np.int32(rounds), "bump/unresolved": np.int32(bad.sum()),
-                              "explore/end_reached": bool(info["end_reached"].any())})
+            step_logs = {**step_logs, **bump_logs, "explore/end_reached": bool(info["end_reached"].any())}
             xys.append(info["last_obs"]["ground_truth"][:, :2])
             logs.append(step_logs)
         stacked = {k: np.stack([np.asarray(x[k]) for x in logs]) for k in logs[0]}

@@ -486,90 +486,12 @@ def tanh_gaussian(mu: jax.Array, log_std: jax.Array, eps: jax.Array) -> tuple[ja
     return a, log_prob
 
 
-def sample_action(mu: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Reparametrised tanh-Gaussian sample (spec 3.3): a = tanh(mu + sigma*eps), eps ~ N(0, I), and its log-density."""
-    return tanh_gaussian(mu, log_std, jax.random.normal(key, mu.shape, mu.dtype))
-
-
-def deterministic_action(mu: jax.Array) -> jax.Array:
-    return jnp.tanh(mu)
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Bookkeeping
-# ----------------------------------------------------------------------------------------------------------------
-
-
-def param_count(params) -> int:
-    return int(sum(np.prod(np.shape(leaf)) for leaf in jax.tree_util.tree_leaves(params)))
-
-
-def _linear_count(dims: list[int]) -> int:
-    return sum(a * b + b for a, b in zip(dims[:-1], dims[1:]))
-
-
-def _conv_count(chans: list[int], k: int = KSIZE) -> int:
-    return sum(a * b * k * k + b for a, b in zip(chans[:-1], chans[1:]))
-
-
-def expected_param_counts(n_stack: int, state_dim: int, action_dim: int, alpha_dim: int = 30) -> dict[str, int]:
-    """Parameter counts of the original PyTorch modules, from the layer shapes of spec 3.2."""
-    c, s, a = 3 * n_stack, state_dim, action_dim
-    return {
-        "alpha": _conv_count([c, 32, 64, 128, 256, 1024]) + _linear_count([1024, 256, 32, alpha_dim]),
-        "beta": _linear_count([s + a, 128, 256, 32, s + a]),
-        "gamma": _linear_count([alpha_dim + s + a, 128, 512, 128, s]),
-        "omega": _linear_count([s, 32, 256, 1024, 4096]) + _conv_count([256, 128, 64, 32, c]),
-        "inverse": _linear_count([2 * s, 128, 512, 128, a]),
-        "policy": _linear_count([s, 128, 512]) + 2 * _linear_count([512, 128, a]),
-    }
-
-
 class Networks(NamedTuple):
+    """XSRL's networks (spec 3.2), as :func:`xsrl_jax.xsrl.make_nets` builds them for a config."""
+
     alpha: Alpha
     beta: MLP
     gamma: MLP
     omega: Omega
     inverse: MLP
     policy: Policy
-
-
-def make_networks(
-    n_stack: int, state_dim: int, action_dim: int, alpha_dim: int = 30, init: str = "torch", impl: str = "auto"
-) -> Networks:
-    s, a = state_dim, action_dim
-    return Networks(
-        alpha=Alpha(alpha_dim, init=init, impl=impl),
-        beta=MLP((128, 256, 32), s + a, init=init),
-        gamma=MLP((128, 512, 128), s, init=init),
-        omega=Omega(3 * n_stack, init=init, impl=impl),
-        inverse=MLP((128, 512, 128), a, init=init),
-        policy=Policy(a, init=init),
-    )
-
-
-def network_inputs(
-    n_stack: int, state_dim: int, action_dim: int, alpha_dim: int = 30, batch: int = 1
-) -> dict[str, jax.Array]:
-    """Dummy inputs of the right shapes for each network's ``init``."""
-    z = lambda *shape: jnp.zeros(shape, jnp.float32)  # noqa: E731
-    s, a = state_dim, action_dim
-    return {
-        "alpha": z(batch, 64, 64, 3 * n_stack),
-        "beta": z(batch, s + a),
-        "gamma": z(batch, alpha_dim + s + a),
-        "omega": z(batch, s),
-        "inverse": z(batch, 2 * s),
-        "policy": z(batch, s),
-    }
-
-
-def init_networks(
-    nets: Networks, key: jax.Array, n_stack: int, state_dim: int, action_dim: int, alpha_dim: int = 30
-) -> dict[str, Any]:
-    """``{name: variables}`` for every network, each from its own fold of ``key``."""
-    inputs = network_inputs(n_stack, state_dim, action_dim, alpha_dim)
-    return {
-        name: getattr(nets, name).init(jax.random.fold_in(key, i), inputs[name])
-        for i, name in enumerate(Networks._fields)
-    }

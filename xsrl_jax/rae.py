@@ -26,10 +26,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import logging
-import math
-import os
-import time
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -40,12 +36,11 @@ from flax import struct
 
 import envs_mjx
 from envs_mjx.wrappers import staggered_horizons
-from xsrl_jax import compile_cache
+from xsrl_jax import config, evaluate, runner, runs, sac, xsrl
 from xsrl_jax import networks as nw
-from xsrl_jax import xsrl
-from xsrl_jax.checkpoint import Checkpointer, template
+from xsrl_jax.checkpoint import template
+from xsrl_jax.config import RAEConfig
 
-IMAGE_PIXELS = 3 * 64 * 64  # spec 5: pp = prod([3, 64, 64]) / state_dim (not multiplied by n_stack)
 EXPLOR_HORIZON = 250  # spec 5: RAE-explor torque envs, episodes of 250..281 decisions
 EXPLOR_STAGGER = 31
 MAZE_EXPLOR_HORIZON = 50  # spec 5: RAE-explor maze, episodes of 50..81 steps
@@ -56,38 +51,8 @@ class RAEError(RuntimeError):
     """A run that cannot go on (NaN loss, incompatible checkpoint, missing exploration policy, ...)."""
 
 
-@dataclasses.dataclass(frozen=True)
-class RAEConfig:
-    state_dim: int = 20
-    num_envs: int = 32
-    lr: float = 1e-4  # encoder and decoder
-    latent_lambda: float = 1e-6  # decoder_latent_lambda
-    weight_decay: float = 1e-7  # decoder only, Adam's coupled L2 (PyTorch Adam weight_decay)
-    epoch_steps: int = 2048
-    explor: bool = False
-    explor_policy: str | None = None  # RAE-explor: a transfer run directory (repr=ground_truth) of this env
-    explor_prob: float = 0.5
-    init: str = "torch"
-    impl: str = "auto"
-
-    def __post_init__(self):
-        if self.state_dim < 1 or self.num_envs < 1 or self.epoch_steps < 1:
-            raise ValueError("state_dim, num_envs and epoch_steps must be >= 1")
-        if not 0.0 <= self.explor_prob <= 1.0:
-            raise ValueError(f"explor_prob must lie in [0, 1], got {self.explor_prob}")
-
-    @property
-    def latent_weight(self) -> float:
-        return IMAGE_PIXELS / self.state_dim * self.latent_lambda
-
-
 def rae_config(cfg: dict, num_envs: int) -> RAEConfig:
-    cfg = dict(cfg)
-    fields = {f.name for f in dataclasses.fields(RAEConfig)} - {"num_envs"}
-    unknown = sorted(set(cfg) - fields)
-    if unknown:
-        raise ValueError(f"unknown rae option(s) {unknown}; valid options: {sorted(fields)}")
-    return RAEConfig(num_envs=int(num_envs), **cfg)
+    return config.from_dict(RAEConfig, cfg, "rae", {"num_envs": int(num_envs)})
 
 
 # ------------------------------------------------------------------------------------------------ the model
@@ -181,30 +146,8 @@ def explor_policy(env_name: str, cfg: RAEConfig) -> Callable | None:
         raise RAEError(f"RAE-explor on {env_name} takes half its steps from a ground-truth SAC policy: pass "
                        f"rae.explor_policy=<run dir of `python -m xsrl_jax.transfer env={env_name} "
                        f"repr=ground_truth`>")
-    from xsrl_jax import transfer
-
-    policy, _ = transfer.load_policy(cfg.explor_policy, deterministic=False, env_name=env_name,
-                                     repr_name="ground_truth")
+    policy, _ = sac.load_policy(cfg.explor_policy, deterministic=False, env_name=env_name, repr_name="ground_truth")
     return policy
-
-
-def resample_bumps(env, env_state, a: jax.Array, key: jax.Array, max_tries: int = MAX_BUMP_TRIES):
-    """spec 3.1/5 (maze): uniform actions that would hit a wall are drawn again, agent by agent, until none does
-    (at most ``max_tries`` rounds). Returns (actions, number of agents still colliding)."""
-    bumps = jax.vmap(env.bump)
-
-    def cond(c):
-        i, _, bad, _ = c
-        return (i < max_tries) & jnp.any(bad)
-
-    def body(c):
-        i, a, bad, k = c
-        k, k1 = jax.random.split(k)
-        a = jnp.where(bad[:, None], jax.random.uniform(k1, a.shape, minval=-1.0, maxval=1.0), a)
-        return i + 1, a, bumps(env_state, a), k
-
-    _, a, bad, _ = jax.lax.while_loop(cond, body, (jnp.int32(0), a, bumps(env_state, a), key))
-    return a, jnp.sum(bad)
 
 
 def make_step(venv, cfg: RAEConfig, n_stack: int, policy: Callable | None):
@@ -216,8 +159,11 @@ def make_step(venv, cfg: RAEConfig, n_stack: int, policy: Callable | None):
         key, k_act, k_coin, k_pi, k_bump = jax.random.split(carry.key, 5)
         a = jax.random.uniform(k_act, (cfg.num_envs, A), minval=-1.0, maxval=1.0)
         unresolved = jnp.zeros((), jnp.int32)
-        if has_bump:
-            a, unresolved = resample_bumps(venv.env, carry.env_state, a, k_bump)
+        if has_bump:  # spec 3.1/5: uniform actions that would hit a wall are drawn again
+            a, _, _, unresolved = xsrl.resample_bumps(
+                lambda aa: jax.vmap(venv.env.bump)(carry.env_state, aa),
+                lambda k: (jax.random.uniform(k, a.shape, minval=-1.0, maxval=1.0), a), a, a, k_bump,
+                MAX_BUMP_TRIES)
         coin = jnp.zeros((), bool)
         if policy is not None:  # one coin for the whole batch (spec 5)
             coin = jax.random.bernoulli(k_coin, cfg.explor_prob)
@@ -260,23 +206,21 @@ def reconstruction_error(nets: Nets, enc, dec, testset: dict, n_stack: int) -> j
 # -------------------------------------------------------------------------------------------- loading (RL)
 def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | None = None) -> dict:
     """The encoder of an RAE run directory: ``{'encoder', 'params', 'state_dim', 'epoch', 'explor', 'config'}``.
-    Refused (``transfer.ReprError``) if missing, trained on another env, or of another state dimension."""
-    from xsrl_jax import transfer
-
-    cfg = transfer._read_run_config(run_dir, "RAE", "python -m xsrl_jax.rae env=... seed=...")
+    Refused (:class:`xsrl_jax.runs.ReprError`) if missing, trained on another env, or of another state dimension."""
+    cfg = runs.read_config(run_dir, "RAE", "python -m xsrl_jax.rae env=... seed=...")
     if "rae" not in cfg:
-        raise transfer.ReprError(f"{run_dir!r} is not an RAE run directory (its config.json has no 'rae' "
-                                 f"section: an XSRL run? use repr=xsrl)")
-    transfer._check_env(cfg, run_dir, env, "RAE")
+        raise runs.ReprError(f"{run_dir!r} is not an RAE run directory (its config.json has no 'rae' "
+                             f"section: an XSRL run? use repr=xsrl)")
+    runs.check_env(cfg, run_dir, env, "RAE")
     rcfg = rae_config(cfg["rae"], int(cfg["num_envs"]))
     if state_dim is not None and int(state_dim) != rcfg.state_dim:
-        raise transfer.ReprError(f"RAE run {run_dir!r} has state dimension {rcfg.state_dim}, not the requested "
-                                 f"repr.state_dim={state_dim}")
+        raise runs.ReprError(f"RAE run {run_dir!r} has state dimension {rcfg.state_dim}, not the requested "
+                             f"repr.state_dim={state_dim}")
     venv = make_env(cfg["env"], dataclasses.replace(rcfg, explor_policy=None))
-    spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
-    transfer._check_spec(spec, env, run_dir, "RAE")
+    spec = runs.spec_of(venv)
+    runs.check_spec(spec, env, run_dir, "RAE")
     target = template(lambda k: init_carry(venv, rcfg, k), jax.random.PRNGKey(0))
-    carry, meta = transfer._restore(os.path.join(run_dir, "checkpoints"), target, epoch, run_dir, "RAE")
+    carry, meta = runs.restore(run_dir, target, epoch, "RAE")
     return {"encoder": make_nets(rcfg, spec.n_stack).encoder, "params": carry.rae.enc, "state_dim": rcfg.state_dim,
             "epoch": int(meta["epoch"]), "explor": rcfg.explor, "config": cfg}
 
@@ -284,107 +228,62 @@ def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | N
 # --------------------------------------------------------------------------------------------------------- run
 def run(cfg: dict) -> dict:
     """Trains an RAE from a plain config dict (the resolved Hydra config); returns the summary."""
-    from xsrl_jax import evaluate
-    from xsrl_jax.logging import Progress, RunLogger
-    from xsrl_jax.train import check_resumable, start_or_resume
-
-    for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
-    compile_cache.enable(cfg.get("compile_cache"))
-    num_envs = int(cfg["num_envs"])
-    rcfg = rae_config(cfg["rae"], num_envs)
-    env_name = cfg["env"]["name"]
+    runner.setup(cfg)
+    rcfg = rae_config(cfg["rae"], int(cfg["num_envs"]))
     venv = make_env(cfg["env"], rcfg)
-    policy = explor_policy(env_name, rcfg)
-    n_stack = venv.config.n_stack
-    nets = make_nets(rcfg, n_stack)
-    run_dir = cfg["run_dir"]
-    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
-    fingerprint = {"env": cfg["env"], "rae": cfg["rae"], "num_envs": num_envs, "seed": int(cfg["seed"])}
-    resume_step = check_resumable(ckpt, cfg, fingerprint, RAEError)  # a refusal leaves the run dir as it was
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w") as f:
-        json.dump(cfg, f, indent=1, default=str)
-
-    epoch_fn = jax.jit(make_epoch(venv, rcfg, n_stack, policy), donate_argnums=0)
-    init = functools.partial(init_carry, venv, rcfg)
-    key = jax.random.PRNGKey(int(cfg["seed"]))
-    # a resume restores every leaf: its target is traced, not computed (no env reset to compile)
-    carry = jax.jit(init)(key) if resume_step is None else template(init, key)
-    es = cfg["early_stopping"]
-    carry, _, epoch, stopper = start_or_resume(ckpt, carry, cfg, resume_step)
-
-    logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
-    testset = evaluate.load_or_make_testset(env_name, cfg.get("testset_dir", "runs/testsets"),
-                                            dict(cfg["env"].get("options") or {}))
-    eval_fn = evaluate.jit_on_testset(lambda enc, dec, ts: reconstruction_error(nets, enc, dec, ts, n_stack),
-                                      testset, keys=("observations",))
-    steps_per_epoch = rcfg.epoch_steps
-    max_steps = int(cfg.get("max_steps", 0)) or None
-    max_epochs = int(cfg["max_epochs"])
-    if max_steps:
-        max_epochs = min(max_epochs, math.ceil(max_steps / steps_per_epoch))
-    progress = Progress(total=max_epochs * steps_per_epoch, initial=epoch * steps_per_epoch,
-                        disable=not cfg.get("progress", True))
-    summary: dict[str, Any] = {"run_dir": run_dir, "stopped": "max_epochs", "explor": rcfg.explor}
+    policy = explor_policy(cfg["env"]["name"], rcfg)
+    fingerprint = {"env": cfg["env"], "rae": cfg["rae"], "num_envs": rcfg.num_envs, "seed": int(cfg["seed"])}
+    run_dir = runner.RunDir(cfg, fingerprint, RAEError)  # a refusal leaves the run dir as it was
     try:
-        while epoch < max_epochs:
-            t0 = time.perf_counter()
-            new_carry, logs = epoch_fn(carry)
-            losses = np.asarray(logs["loss"])
-            dt = time.perf_counter() - t0
-            if not np.all(np.isfinite(losses)):
-                raise RAEError(f"NaN/inf RAE loss in epoch {epoch + 1}; stopped, the last good checkpoint "
-                               f"(epoch {epoch}) is kept in {ckpt.directory}")
-            carry = new_carry
-            epoch += 1
-            scalars = {"train/loss": float(losses.mean()),
-                       "train/reconstruction": float(np.mean(logs["reconstruction"])),
-                       "train/latent": float(np.mean(logs["latent"])),
-                       "train/episodes_done": float(np.sum(logs["done"])),
-                       "train/policy_fraction": float(np.mean(logs["policy_step"])),
-                       "train/bump_unresolved": float(np.sum(logs["bump_unresolved"])),
-                       "steps_per_s": steps_per_epoch / dt}
-            if cfg.get("eval_every", 1) and epoch % int(cfg["eval_every"]) == 0:
-                scalars["test/reconstruction_error"] = float(eval_fn(carry.rae.enc, carry.rae.dec))
-            if es["enabled"]:
-                stop = stopper.update(scalars["train/loss"])
-            else:
-                stopper.history.append(scalars["train/loss"])
-                stop = False
-            step = epoch * steps_per_epoch
-            logger.scalars(step, scalars)
-            if cfg.get("recon_every", 1) and epoch % int(cfg["recon_every"]) == 0:
-                logger.image(step, "reconstruction", _reconstruction(nets, carry, n_stack))
-            ckpt.save(epoch, carry, {"epoch": epoch, "fingerprint": fingerprint, "early_stopping": stopper.to_json()})
-            progress.update(steps_per_epoch, loss=f"{scalars['train/loss']:.2f}")
-            if stop:
-                summary["stopped"] = "early_stopping"
-                break
-            if max_steps and step >= max_steps:
-                summary["stopped"] = "max_steps"
-                break
-    finally:
-        progress.close()
-        logger.close()
-        ckpt.close()
-    summary.update(epochs=epoch, steps=epoch * steps_per_epoch,
-                   final_loss=stopper.history[-1] if stopper.history else None, loss_history=stopper.history)
-    if epoch:
-        summary["test_reconstruction_error"] = float(eval_fn(carry.rae.enc, carry.rae.dec))
-    with open(os.path.join(run_dir, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1)
-    return summary
+        algo = RAEAlgorithm(cfg, rcfg, venv, policy)
+    except BaseException:
+        run_dir.close()
+        raise
+    return runner.run(cfg, algo, run_dir, {"explor": rcfg.explor})
 
 
-def _reconstruction(nets: Nets, carry: Carry, n_stack: int) -> np.ndarray:
-    """Agent 0's current observation (top) and its reconstruction (bottom), stacked frames side by side."""
-    o = xsrl.pixels_to_input(carry.env_state.obs["pixels"][:1])
-    x_hat = jax.nn.sigmoid(nets.decoder.apply(carry.rae.dec, nets.encoder.apply(carry.rae.enc, o)))[0]
-    obs = np.asarray(carry.env_state.obs["pixels"][0]).transpose(1, 2, 0)
-    pred = np.asarray(jnp.clip(x_hat * 255 + 0.5, 0, 255)).astype(np.uint8)
-    row = lambda x: np.concatenate([x[..., 3 * i:3 * i + 3] for i in range(n_stack)], 1)  # noqa: E731
-    return np.concatenate([row(obs), row(pred)], 0)
+class RAEAlgorithm(runner.Algorithm):
+    """The RAE for the runner: its jitted epoch, scalars and test-set reconstruction error."""
+
+    error = RAEError
+    loss_name = "RAE loss"
+    loss_key = "train/loss"
+    eval_name = "reconstruction_error"
+
+    def __init__(self, cfg: dict, rcfg: RAEConfig, venv, policy: Callable | None):
+        self.rcfg, self.n_stack = rcfg, venv.config.n_stack
+        self.num_envs, self.steps_per_epoch = rcfg.num_envs, rcfg.epoch_steps
+        self.nets = nets = make_nets(rcfg, self.n_stack)
+        self.epoch = jax.jit(make_epoch(venv, rcfg, self.n_stack, policy), donate_argnums=0)
+        init = functools.partial(init_carry, venv, rcfg)
+        self.init = jax.jit(init)
+        self.template = lambda key: template(init, key)
+        testset = evaluate.load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
+                                                dict(cfg["env"].get("options") or {}))
+        n_stack = self.n_stack
+        self._error = evaluate.jit_on_testset(
+            lambda enc, dec, ts: reconstruction_error(nets, enc, dec, ts, n_stack), testset, keys=("observations",))
+
+    def evaluate(self, carry) -> float:
+        return self._error(carry.rae.enc, carry.rae.dec)
+
+    def losses(self, logs: dict) -> np.ndarray:
+        return logs["loss"]
+
+    def metrics(self, carry, logs: dict) -> dict[str, float]:
+        return {"train/loss": float(np.asarray(logs["loss"]).mean()),
+                "train/reconstruction": float(np.mean(logs["reconstruction"])),
+                "train/latent": float(np.mean(logs["latent"])),
+                "train/episodes_done": float(np.sum(logs["done"])),
+                "train/policy_fraction": float(np.mean(logs["policy_step"])),
+                "train/bump_unresolved": float(np.sum(logs["bump_unresolved"]))}
+
+    def reconstruction(self, carry) -> np.ndarray:
+        """Agent 0's current observation (top) and its reconstruction (bottom)."""
+        nets = self.nets
+        o = xsrl.pixels_to_input(carry.env_state.obs["pixels"][:1])
+        x_hat = jax.nn.sigmoid(nets.decoder.apply(carry.rae.dec, nets.encoder.apply(carry.rae.enc, o)))[0]
+        return runner.reconstruction_image(carry.env_state.obs["pixels"][0], x_hat, self.n_stack)
 
 
 def register_resolvers() -> None:
@@ -398,6 +297,7 @@ def main() -> None:
     import hydra
     from omegaconf import OmegaConf
 
+    config.register()
     register_resolvers()
 
     @hydra.main(config_path="conf_transfer", config_name="rae", version_base="1.3")

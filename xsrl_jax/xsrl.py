@@ -22,96 +22,10 @@ import optax
 from flax import struct
 
 from xsrl_jax import networks as nw
+from xsrl_jax.config import ALGOS, XSRLConfig, algo_config  # noqa: F401 (xsrl.XSRLConfig, xsrl.algo_config)
+from xsrl_jax.reset_rule import EVENTS, NONE, PI2_BETTER, ResetCounters, reset_decision  # noqa: F401 (EVENTS)
 
-ALGOS = ("xsrl", "xsrl_maxent", "xsrl_random")
 Params = Any
-
-
-@dataclasses.dataclass(frozen=True)
-class XSRLConfig:
-    """Hyper-parameters (defaults: the original code, spec 3 and 0); ``algo`` picks the ablation."""
-
-    algo: str = "xsrl"
-    state_dim: int = 20  # README of the original: --state_dim 20 for every env (paper: 30 for the cheetah)
-    alpha_dim: int = 30
-    num_envs: int = 32
-    n_policies: int = 2  # resetPi: agents 0..B/2-1 follow pi1, the rest pi2
-    w_inverse: float = 0.5
-    w_lpb: float = 1.0
-    w_entropy: float = 0.0  # fixed entropy weight (MaxEnt: 1); ignored with auto_entropy
-    auto_entropy: bool = True
-    temp_init: float = 0.1
-    lr: float = 1e-4  # phi, omega
-    lr_explor: float = 1e-4  # inverse model, policies
-    lr_temp: float = 1e-4
-    pi_batch_size: int = 128
-    min_pi_update: int = 512
-    epoch_steps: int = 2048
-    state_noise: float = 0.02  # s_0 = phi(o_0, eps, 0), eps ~ N(0, 0.02^2)
-    state_init: str = "phi"  # 'phi' (code) or 'noise' (paper: s_0 ~ N(0, 0.02^2))
-    beta_hidden: tuple[int, ...] = (128, 256, 32)  # code; the paper's Table 3 says (128, 512, 32)
-    reset_margin: float = 0.05
-    reset_patience: int = 2
-    keep_first_after: int = 5
-    max_resample: int = 500  # maze: colliding actions are re-drawn up to this many times (spec 3.1)
-    visit_cell: float = 0.1  # maze: cell size (m) of the per-epoch map of visited positions
-    init: str = "torch"
-    impl: str = "auto"
-
-    def __post_init__(self):
-        if self.algo not in ALGOS:
-            raise ValueError(f"unknown algo {self.algo!r}; valid algos: {list(ALGOS)}")
-        if self.state_init not in ("phi", "noise"):
-            raise ValueError(f"unknown state_init {self.state_init!r}; valid: ['phi', 'noise']")
-        if self.num_envs % self.n_policies:
-            raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of n_policies ({self.n_policies})")
-        if self.pi_batch_size % self.agents_per_policy:
-            raise ValueError(f"pi_batch_size ({self.pi_batch_size}) must be a multiple of the agents per policy "
-                             f"({self.agents_per_policy})")
-        if self.epoch_steps % self.pi_update:
-            raise ValueError(f"epoch_steps ({self.epoch_steps}) must be a multiple of the policy update interval "
-                             f"({self.pi_update})")
-
-    # spec 3.5, assert_args_XSRL
-    @property
-    def agents_per_policy(self) -> int:
-        return self.num_envs // self.n_policies
-
-    @property
-    def n_pi_samples(self) -> int:
-        return self.pi_batch_size // self.agents_per_policy
-
-    @property
-    def pi_update(self) -> int:
-        return max(self.n_pi_samples, self.min_pi_update)
-
-    @property
-    def pi_sampling(self) -> int:
-        return self.pi_update // self.n_pi_samples
-
-    @property
-    def uses_policy(self) -> bool:
-        return self.algo != "xsrl_random"
-
-    @property
-    def uses_entropy(self) -> bool:
-        return self.auto_entropy or self.w_entropy > 0
-
-    @property
-    def resets_policies(self) -> bool:
-        return self.n_policies == 2 and self.uses_policy
-
-
-def algo_config(algo: str, **overrides) -> XSRLConfig:
-    """The original's three runs (spec 0, 4): full XSRL, XSRL-MaxEnt, XSRL-random."""
-    presets = {
-        "xsrl": {},
-        "xsrl_maxent": dict(n_policies=1, w_inverse=0.0, w_lpb=0.0, w_entropy=1.0, auto_entropy=False),
-        "xsrl_random": dict(n_policies=1, w_inverse=0.0, w_lpb=0.0, w_entropy=0.0, auto_entropy=False),
-    }
-    if algo not in presets:
-        raise ValueError(f"unknown algo {algo!r}; valid algos: {list(presets)}")
-    return XSRLConfig(algo=algo, **{**presets[algo], **overrides})
 
 
 # ------------------------------------------------------------------------------------------------------------ state
@@ -126,15 +40,6 @@ class Accum:
     r_lpb: jax.Array  # [P]
     r_ent: jax.Array  # [P]
     loss_inv: jax.Array  # scalar
-
-
-@struct.dataclass
-class ResetCounters:
-    pi2_wins: jax.Array
-    pi1_wins: jax.Array
-    ties: jax.Array
-    keep_first_count: jax.Array
-    keep_first: jax.Array  # bool
 
 
 @struct.dataclass
@@ -383,36 +288,6 @@ def policy_update(nets: Nets, cfg: XSRLConfig, state: XSRLState, action_dim: int
 
 
 # ----------------------------------------------------------------------------------------------- the reset rule
-NONE, PI2_BETTER, PI1_BETTER, TIE = 0, 1, 2, 3
-EVENTS = {NONE: "none", PI2_BETTER: "pi2_better", PI1_BETTER: "pi1_better", TIE: "tie"}
-
-
-def reset_decision(c: ResetCounters, r1: jax.Array, r2: jax.Array, margin: float = 0.05, patience: int = 2,
-                   keep_first_after: int = 5) -> tuple[ResetCounters, jax.Array, jax.Array]:
-    """spec 3.6: once per epoch, compare the policies' mean intrinsic rewards with a 5 % margin.
-
-    Returns (counters, event, copy_first): event is what reached its patience (NONE, PI2_BETTER, PI1_BETTER, TIE);
-    copy_first says pi2 <- pi1 instead of re-creating pi2 (the keep-first-policy rule)."""
-    f = lambda x: x * (1 - jnp.sign(x) * margin)  # noqa: E731
-    z = jnp.zeros((), jnp.int32)
-    pi2 = f(r2) > r1
-    pi1 = ~pi2 & (f(r1) > r2)
-    tie = ~pi2 & ~pi1 & ~c.keep_first  # under keep-first, ties stop counting
-    p2 = jnp.where(pi2, c.pi2_wins + 1, jnp.where(pi1 | tie, z, c.pi2_wins))
-    p1 = jnp.where(pi1, c.pi1_wins + 1, jnp.where(pi2 | tie, z, c.pi1_wins))
-    tt = jnp.where(tie, c.ties + 1, jnp.where(pi2 | pi1, z, c.ties))
-    event = jnp.where(p2 >= patience, PI2_BETTER, jnp.where(p1 >= patience, PI1_BETTER,
-                                                              jnp.where(tt >= patience, TIE, NONE)))
-    kcount = jnp.where(event == PI1_BETTER, c.keep_first_count + 1,
-                       jnp.where(event == PI2_BETTER, z, c.keep_first_count))
-    keep = jnp.where(event == PI2_BETTER, False, c.keep_first | (kcount >= keep_first_after))
-    copy_first = (event == PI1_BETTER) & keep
-    fired = event != NONE
-    counters = ResetCounters(jnp.where(fired, z, p2), jnp.where(fired, z, p1), jnp.where(fired, z, tt), kcount,
-                             keep)
-    return counters, event.astype(jnp.int32), copy_first
-
-
 def epoch_end(nets: Nets, cfg: XSRLConfig, state: XSRLState, key: jax.Array) -> tuple[XSRLState, dict]:
     """The once-per-epoch policy reset (twin policies only) and the epoch's R_i; zeroes the epoch sums."""
     r = state.epoch_r / jnp.maximum(state.epoch_updates, 1)
@@ -490,13 +365,10 @@ def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry
         key, k_act, k_reset, k_res = jax.random.split(carry.key, 4)
         st = carry.xsrl
         o_t = pixels_to_input(carry.env_state.obs["pixels"])
-        a, eps = act(nets, cfg, st, carry.s, k_act, A)
-        logs = {}
+        bumps = None
         if getattr(env, "rejects_bumps", False):  # spec 3.1: agents never bump during XSRL training
-            a, eps, tries, left = resample_bumps(lambda aa: env.bumps(carry.env_state, aa),
-                                                 lambda k: act(nets, cfg, st, carry.s, k, A), a, eps, k_res,
-                                                 cfg.max_resample)
-            logs.update({"bump/resample_rounds": tries, "bump/unresolved": left})
+            bumps = lambda aa: env.bumps(carry.env_state, aa)  # noqa: E731
+        a, eps, logs = choose_actions(nets, cfg, st, carry.s, k_act, k_res, A, bumps)
         env_state = env.step(carry.env_state, a)
         o_next = pixels_to_input(env_state.info["last_obs"]["pixels"])  # o_{t+1}, before any auto-reset
         stats_fn = getattr(env, "explore_stats", None)
@@ -510,6 +382,18 @@ def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry
         return Carry(st, env_state, s_new, key), logs
 
     return step
+
+
+def choose_actions(nets: Nets, cfg: XSRLConfig, st: XSRLState, s: jax.Array, k_act: jax.Array, k_res: jax.Array,
+                   action_dim: int, bumps: Callable | None = None) -> tuple[jax.Array, jax.Array, dict]:
+    """The agents' actions (:func:`act`); with an env's bump test ``bumps(a) -> bool[B]``, those of colliding agents
+    re-drawn (:func:`resample_bumps`). Returns (a, eps, logs)."""
+    a, eps = act(nets, cfg, st, s, k_act, action_dim)
+    if bumps is None:
+        return a, eps, {}
+    a, eps, tries, left = resample_bumps(bumps, lambda k: act(nets, cfg, st, s, k, action_dim), a, eps, k_res,
+                                         cfg.max_resample)
+    return a, eps, {"bump/resample_rounds": tries, "bump/unresolved": left}
 
 
 def resample_bumps(bumps: Callable, draw: Callable, a: jax.Array, eps: jax.Array, key: jax.Array, max_tries: int):

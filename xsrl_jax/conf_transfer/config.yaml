@@ -3,6 +3,7 @@
 defaults:
   - env: pendulum
   - repr: ground_truth
+  - sac_defaults@sac        # xsrl_jax.config.SACConfig (spec 6.2 where Brax allows)
   - _self_
   - optional preset: null   # preset=quick: tiny budgets for a CPU smoke run
 
@@ -13,21 +14,8 @@ overwrite: false           # refuse a run_dir that already holds result.json unl
 final_episodes: 100        # spec 6.6: the final score over 100 deterministic episodes
 tensorboard: true
 progress: true
-sac:                       # Brax SAC (xsrl_jax.transfer.SACConfig); spec 6.2 where Brax allows
+sac:
   num_timesteps: ${env.sac_timesteps}   # env steps (decisions) in all
-  num_envs: 125            # with 16 gradient steps per actor step: the original's 64 per 2 episodes of 250
-  grad_updates_per_step: 16
-  batch_size: 256
-  learning_rate: 5.0e-4
-  discounting: null        # null: 0.99 ** action_repeat (0.96059601 pendulum/cheetah, 0.99 maze)
-  tau: 0.02
-  max_replay_size: 100000
-  min_replay_size: 50000   # warm-up transitions before the first update
-  hidden: [128, 512, 128]  # LeakyReLU 0.2
-  normalize_observations: true
-  num_evals: 100           # learning-curve points (each num_eval_envs deterministic episodes)
-  num_eval_envs: 10
-  reward_scaling: 1.0
 
 hydra:
   run:

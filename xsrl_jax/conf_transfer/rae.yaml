@@ -2,6 +2,8 @@
 # RAE-explor: python -m xsrl_jax.rae env=pendulum rae.explor=true rae.explor_policy=runs/transfer/pendulum/ground_truth_s0
 defaults:
   - env: pendulum
+  - rae_defaults@rae        # xsrl_jax.config.RAEConfig: state_dim, lr, latent_lambda, weight_decay, epoch_steps,
+                            # explor, explor_policy, explor_prob, init, impl
   - _self_
   - optional rae_preset: null   # rae_preset=quick: a few minutes on 2 CPU cores
 
@@ -12,17 +14,8 @@ run_dir: runs/${env.name}_${rae_name:${rae.explor}}_s${seed}
 resume: false
 max_steps: 0               # 0: no step budget (early stopping)
 max_epochs: 1000000
-rae:                       # xsrl_jax.rae.RAEConfig (spec 5)
-  state_dim: 20
-  lr: 1.0e-4
-  latent_lambda: 1.0e-6    # x pp = 3*64*64 / state_dim
-  weight_decay: 1.0e-7     # decoder only (Adam's coupled L2)
-  epoch_steps: 2048
-  explor: false            # RAE-explor: random starts, 250..281-step episodes, half the steps from explor_policy
-  explor_policy: null      # pendulum/cheetah RAE-explor: a transfer run dir of repr=ground_truth
-  explor_prob: 0.5
-  init: torch
-  impl: auto
+# rae.explor=true: RAE-explor (random starts, 250..281-step episodes, half the steps from rae.explor_policy, a
+# transfer run dir of repr=ground_truth for pendulum/cheetah)
 early_stopping:            # as XSRL (spec 3.7)
   enabled: true
   window: 40
