@@ -50,7 +50,9 @@ def write_json(path: str, obj) -> None:
 def read_config(run_dir: str, what: str = "XSRL", train_cmd: str = "python -m xsrl_jax.train env=... seed=...") -> dict:
     """``config.json`` of a run directory; :class:`NotARunDir` (naming ``train_cmd``) if there is none."""
     if not os.path.isdir(run_dir):
-        raise NotARunDir(f"{what} run directory {run_dir!r} does not exist; train one with `{train_cmd}`")
+        article = "an" if what[0] in "AEIORUX" else "a"  # an XSRL, an RAE, a transfer
+        raise NotARunDir(f"{run_dir!r} does not exist: not {article} {what} run directory; train one with "
+                         f"`{train_cmd}`")
     path = os.path.join(run_dir, CONFIG)
     if not os.path.exists(path):
         raise NotARunDir(f"{run_dir!r} is not a {what} run directory (no config.json); train one with `{train_cmd}`")
