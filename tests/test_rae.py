@@ -111,7 +111,8 @@ def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
     open(cut / "metrics.jsonl", "w").writelines(first)
     p = subprocess.run(cmd + [f"run_dir={cut}", "resume=true"], cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
-    untimed = [[{k: v for k, v in m.items() if k != "steps_per_s"} for m in read_metrics(str(d))]
+    timings = ("steps_per_s", "agent_steps_per_s")
+    untimed = [[{k: v for k, v in m.items() if k not in timings} for m in read_metrics(str(d))]
                for d in (run_dir, cut)]
     assert len(untimed[0]) == 2 and untimed[0] == untimed[1]
     env = representations.make_task_env("pendulum")
