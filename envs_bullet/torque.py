@@ -685,9 +685,9 @@ def make_aligned_mjx(name: str, mode: str = "srl", damping: float | None = None,
     base = type(env)
 
     class Aligned(base):
-        def _physics_step(self, data, ctrl):
+        def physics_step(self, data, ctrl):
             if damping is None:
-                return super()._physics_step(data, ctrl)
+                return super().physics_step(data, ctrl)
             data = data.replace(ctrl=ctrl)
 
             def sub(d, _):

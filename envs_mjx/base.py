@@ -12,8 +12,14 @@ the agent's key and ``last_obs``: the observation the step produced before an au
 ``obs`` on every other step), which is what a learner must use as o_{t+1} when ``done``, and ``last``: the
 episode counters before that reset (the finished episode's length, score and return when ``done``).
 
-Finished agents (time limit, NaN state, and in task mode the env's own termination) are reset inside ``step``. For
-batches use :class:`envs_mjx.wrappers.VecEnv`, which resets only when some agent is done.
+Finished agents (time limit, NaN state, and in task mode the env's own termination) are reset inside ``step``
+(``step_once``, then ``reset_done`` where ``done``). For batches use :class:`envs_mjx.wrappers.VecEnv`, which resets
+only when some agent is done.
+
+``env.offers`` (an :class:`Offers`) declares the task data an env has beyond the contract: the names of its
+ground-truth components, its score and the original's normalisation, its scripted test trajectory, its random starts
+for exploration data, a bump test and an exploration map (None where the env has none). Learners read these
+declarations instead of asking which env they have.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
-from typing import ClassVar
+from typing import Any, Callable, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -83,11 +89,73 @@ def asset_path(name: str) -> str:
     return os.path.join(os.path.dirname(__file__), "assets", name)
 
 
-def _check_range(action: np.ndarray) -> None:
+def check_range(action: np.ndarray) -> None:
+    """Raises ValueError unless every value of ``action`` is finite and in [-1, 1]."""
     a = np.asarray(action)
     if not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0):
         bad = a[~np.isfinite(a) | (np.abs(a) > 1.0)]
         raise ValueError(f"actions must lie in [-1, 1]; got values {bad.ravel()[:8].tolist()}")
+
+
+# ------------------------------------------------------------------------------------------- what an env offers
+Controller = Callable[[np.ndarray, int], np.ndarray]  # (ground truth, decision index) -> action in [-1, 1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Score:
+    """What the task's score is (spec 6.6) and the original's normalisation constants (spec 6.7)."""
+
+    name: str  # e.g. 'return', 'accumulated progress'
+    low: float  # normalised to 0 (the original's open-loop average)
+    high: float  # normalised to 1 (the original's ground-truth average)
+
+    def normalise(self, score):
+        """spec 6.7: (score - low) / (high - low), float64."""
+        return (np.asarray(score, np.float64) - self.low) / (self.high - self.low)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScriptedTestset:
+    """The scripted test trajectory of the next-frame error (spec 8): ``decisions`` decisions of ``controller``
+    (fed the ground truth of the current state) from a reset of the env in ``mode``."""
+
+    mode: str
+    decisions: int
+    controller: Controller
+
+
+@dataclasses.dataclass(frozen=True)
+class RandomStarts:
+    """The original's ``randomExplor=True`` for this env (spec 5, RAE-explor): the env in ``mode`` with ``options``
+    (defaults under the user's own) starts its episodes at random states; with ``policy``, half of the exploration
+    steps come from a pretrained ground-truth policy."""
+
+    mode: str
+    options: tuple[tuple[str, Any], ...]
+    policy: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class Exploration:
+    """Where the agents went (the paper's Figure 6): the extent of the visited-positions map, the walls to draw on
+    it, and the per-agent quantities after a step (batched on a VecEnv)."""
+
+    extent: tuple[tuple[float, float], tuple[float, float]]  # (x0, x1), (y0, y1)
+    walls: tuple[tuple[tuple[float, float], tuple[float, float]], ...]  # segments ((xa, ya), (xb, yb))
+    stats: Callable[[State], dict[str, jax.Array]]  # {'xy': float32[..., 2], 'end_reached': bool[...]}
+
+
+@dataclasses.dataclass(frozen=True)
+class Offers:
+    """What an env declares beyond the step contract; None (or ()) where it has nothing of the kind."""
+
+    ground_truth: tuple[str, ...]  # the names of the components of obs['ground_truth'], in order
+    score: Score
+    testset: ScriptedTestset | None = None
+    random_starts: RandomStarts | None = None
+    bump: Callable[[State, jax.Array], jax.Array] | None = None  # would the action be reverted (hit a wall)? bool
+    exploration: Exploration | None = None
+    position: tuple[str, ...] = ()  # the names of the components of obs['position'] where the env has one
 
 
 class PixelEnv(Env):
@@ -137,6 +205,11 @@ class PixelEnv(Env):
         """The env's own termination in task mode (bool scalar); False by default."""
         return jnp.zeros((), bool)
 
+    @property
+    def offers(self) -> Offers:
+        """What the env declares beyond the step contract (:class:`Offers`); each env defines it."""
+        raise NotImplementedError
+
     # --------------------------------------------------------------------------------------------------- properties
     @property
     def action_size(self) -> int:
@@ -160,7 +233,7 @@ class PixelEnv(Env):
         return PHYSICS_DT * self.config.action_repeat
 
     # ------------------------------------------------------------------------------------------------------ physics
-    def _physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+    def physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         """One physics step of the original (0.0165 s), then kinematics so positions match the new state."""
         data = data.replace(ctrl=ctrl)
 
@@ -212,9 +285,10 @@ class PixelEnv(Env):
     def reset(self, rng: jax.Array) -> State:
         """A new episode. ``rng``: a PRNG key; the returned state carries its own key for later auto-resets."""
         key, init_key = jax.random.split(rng)
-        return self._fresh_state(key, init_key, jnp.int32(self.config.horizon), jnp.int32(0))
+        return self.fresh_state(key, init_key, jnp.int32(self.config.horizon), jnp.int32(0))
 
-    def _fresh_state(self, key: jax.Array, init_key: jax.Array, horizon: jax.Array, nan_resets: jax.Array) -> State:
+    def fresh_state(self, key: jax.Array, init_key: jax.Array, horizon: jax.Array, nan_resets: jax.Array) -> State:
+        """A new episode from the initial state of ``init_key``; ``key`` is the agent's key for its later resets."""
         data = self._init_data(init_key)
         frame = self.render(data)
         pixels = self._stack(jnp.broadcast_to(frame, (self.config.n_stack,) + frame.shape))
@@ -238,14 +312,14 @@ class PixelEnv(Env):
 
     def _fresh_after(self, state: State, key: jax.Array, init_key: jax.Array) -> State:
         """The fresh episode that replaces the finished ``state`` (a hook: the maze keeps its wall colour)."""
-        return self._fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"])
+        return self.fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"])
 
     @property
     def fixed_start(self) -> bool:
         """Whether every episode starts from the same state (srl mode): then the reset needs no new render."""
         return self.config.mode == "srl"
 
-    def _reset_done(self, state: State, template: State | None = None) -> State:
+    def reset_done(self, state: State, template: State | None = None) -> State:
         """The state after ``step`` replaced a finished episode by a fresh one (``last_obs`` keeps the old obs).
 
         ``template``: a fresh state computed once (when ``fixed_start``), reused instead of a new init and render.
@@ -270,24 +344,24 @@ class PixelEnv(Env):
                              f"(action_size={self.action_size})")
         if self.config.check_actions:
             if isinstance(action, jax.core.Tracer):
-                jax.debug.callback(_check_range, action)
+                jax.debug.callback(check_range, action)
             else:
-                _check_range(np.asarray(action))
+                check_range(np.asarray(action))
         return jnp.asarray(action, jnp.float32)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One decision (action repeat + frame stack), with an automatic reset of a finished episode."""
         action = self.check_action(action)
-        state = self._step(state, action)
-        return jax.lax.cond(state.done > 0, self._reset_done, lambda s: s, state)
+        state = self.step_once(state, action)
+        return jax.lax.cond(state.done > 0, self.reset_done, lambda s: s, state)
 
-    def _step(self, state: State, action: jax.Array) -> State:
+    def step_once(self, state: State, action: jax.Array) -> State:
         """One decision without the reset: ``done`` says whether the episode ended (time, NaN, termination)."""
         cfg = self.config
         ctrl = jnp.clip(action, -1.0, 1.0)
 
         def physics(data):
-            new = self._physics_step(data, ctrl)
+            new = self.physics_step(data, ctrl)
             reward, progress = self.physics_reward(data, new, ctrl)
             return new, reward, progress
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +11,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.base import PHYSICS_DT, EnvConfig, PixelEnv
+from envs_mjx.base import PHYSICS_DT, EnvConfig, Offers, PixelEnv, RandomStarts, Score, ScriptedTestset
 
 WALK_TARGET_X = 1000.0  # spec 2.4: walk target (1000, 0)
 ALIVE_Z = (0.3, 2.0)  # spec 2.4: alive = +1 if 0.3 < z_torso < 2.0 else -1
@@ -83,6 +84,25 @@ class Cheetah(PixelEnv):
         joints = jnp.stack([(q - self._joint_mid) / self._joint_half, 0.1 * qd], -1).reshape(-1)
         gt = jnp.concatenate([jnp.stack([z - self._z0]), 0.3 * v, jnp.stack([roll, pitch]), joints])
         return {"ground_truth": jnp.clip(gt, -5.0, 5.0)}
+
+    # ---- what the env offers (envs_mjx.base.Offers)
+    @functools.cached_property
+    def offers(self) -> Offers:
+        return Offers(
+            ground_truth=("z", "vx", "vy", "vz", "roll", "pitch") + tuple(f"{leg}_{q}" for leg in LEGS
+                                                                           for q in ("pos", "vel")),
+            score=Score("accumulated progress", 7.6, 2646.0),  # spec 6.7
+            testset=ScriptedTestset(mode="srl", decisions=100, controller=gait),
+            random_starts=RandomStarts(mode="task", options=(("task_horizon", 250), ("terminate_on_fall", False)),
+                                       policy=True))  # spec 5: RAE-explor episodes of 250..281 decisions
+
+
+def gait(gt: np.ndarray, t: int) -> np.ndarray:
+    """The test set's controller: a sinusoidal gait, back and front legs in anti-phase, about 1.5 strides per
+    second."""
+    phase = 2 * np.pi * 0.1 * t
+    offsets = np.array([0.0, 0.6, 1.2, np.pi, np.pi + 0.6, np.pi + 1.2])
+    return (0.8 * np.sin(phase + offsets)).astype(np.float32)
 
 
 def _rpy(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -11,12 +11,14 @@ automatic reset, ``obs = {pixels: uint8[3, 64, 64], ground_truth: [x, y, theta m
 ``info['last_obs']``, staggered horizons through ``VecEnv``. One decision = one move (the maze has no action
 repeat and no frame stack). Extra info: ``bumped`` (the move was reverted), ``end_reached`` (spec 1.8), and
 ``score`` = success (within 0.2 m of the goal at some step, task mode). :meth:`Maze.bump` tests actions without
-moving, for the rejection sampling of XSRL (spec 3.1).
+moving, for the rejection sampling of XSRL (spec 3.1); ``Maze.offers`` declares it with the exploration map, the
+score, the expert test trajectory and the random starts of RAE-explor.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -27,7 +29,8 @@ from brax.envs.base import State
 from flax import struct
 
 from envs_mjx import render as rnd
-from envs_mjx.base import EnvConfig, PixelEnv, asset_path, resize_planes
+from envs_mjx.base import (EnvConfig, Exploration, Offers, PixelEnv, RandomStarts, Score, ScriptedTestset,
+                           asset_path, resize_planes)
 
 UNIT = 1.50
 WALL_LIMIT = 0.45  # collision margin 0.25 + robot diameter / 2 (spec 1.2)
@@ -123,7 +126,6 @@ class Maze(PixelEnv):
     config_cls = MazeConfig
     episode_end_keys = PixelEnv.episode_end_keys + ("bumped", "end_reached")
     unsupported_options = ("substeps", "solver_iterations", "ls_iterations", "terminate_on_fall")  # no physics
-    visit_extent = ((0.0, 6.0), (0.0, 4.5))  # x, y range of the visited-positions map
 
     def __init__(self, config: MazeConfig):  # noqa: D107  (no physics: PixelEnv.__init__ is not used)
         self.config = config
@@ -233,12 +235,12 @@ class Maze(PixelEnv):
         }
         return State(pipeline_state=ps, obs=obs, reward=zero, done=zero, metrics={}, info=info)
 
-    def _fresh_state(self, key, init_key, horizon, nan_resets, wall_rgb=None) -> State:
+    def fresh_state(self, key, init_key, horizon, nan_resets, wall_rgb=None) -> State:
         return self.state_from(self.init_maze_state(init_key, wall_rgb), key, horizon, nan_resets)
 
     def _fresh_after(self, state: State, key: jax.Array, init_key: jax.Array) -> State:
         # spec 1.6: reset does not re-colour the distractor wall
-        return self._fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"],
+        return self.fresh_state(key, init_key, state.info["horizon"], state.info["nan_resets"],
                                  state.pipeline_state.wall_rgb)
 
     # -------------------------------------------------------------------------------------------------------- step
@@ -247,7 +249,7 @@ class Maze(PixelEnv):
         new = state.pipeline_state.pos + jnp.asarray(action, jnp.float32) * POS_MULTIPLIER
         return collides(new[0], new[1])
 
-    def _step(self, state: State, action: jax.Array) -> State:
+    def step_once(self, state: State, action: jax.Array) -> State:
         cfg = self.config
         ps = state.pipeline_state
         key, k_col = jax.random.split(state.info["rng"])
@@ -283,3 +285,40 @@ class Maze(PixelEnv):
     def explore_stats(self, state: State) -> dict[str, jax.Array]:
         """Per-agent quantities of the paper's Figure 6 after a step (before any reset): position, end reached."""
         return {"xy": state.info["last_obs"]["ground_truth"][..., :2], "end_reached": state.info["end_reached"] > 0}
+
+    # ---- what the env offers (envs_mjx.base.Offers)
+    @functools.cached_property
+    def offers(self) -> Offers:
+        return Offers(
+            ground_truth=("x", "y", "theta"),
+            score=Score("success within the horizon", 0.0, 1.0),  # spec 6.7
+            testset=ScriptedTestset(mode="srl", decisions=EXPERT_DECISIONS, controller=expert),
+            random_starts=RandomStarts(mode="srl", options=(("start", "random"), ("srl_horizon", EXPLOR_HORIZON)),
+                                       policy=False),
+            bump=self.bump,
+            exploration=Exploration(extent=VISIT_EXTENT, walls=WALL_SEGMENTS, stats=self.explore_stats))
+
+
+# ------------------------------------------------------------------------------------------------- declarations
+VISIT_EXTENT = ((0.0, 4 * UNIT), (0.0, 3 * UNIT))  # x, y range of the visited-positions map: the outer rectangle
+WALL_SEGMENTS = (((0.0, 0.0), (4 * UNIT, 0.0)), ((0.0, 3 * UNIT), (4 * UNIT, 3 * UNIT)), ((0.0, 0.0), (0.0, 3 * UNIT)),
+                 ((UNIT, UNIT), (4 * UNIT, UNIT)), ((UNIT, 2 * UNIT), (4 * UNIT, 2 * UNIT)),
+                 ((UNIT, UNIT), (UNIT, 2 * UNIT)), ((4 * UNIT, 0.0), (4 * UNIT, UNIT)),
+                 ((4 * UNIT, 2 * UNIT), (4 * UNIT, 3 * UNIT)))  # the walls seen from above, as drawn on the map
+EXPLOR_HORIZON = 50  # spec 5: RAE-explor episodes of 50..81 steps
+EXPERT_DECISIONS = 480  # spec 8: the original's maze test set has >= 441 transitions
+EXPERT_SPEED = 0.1  # |a| per axis of the expert path: 0.025 m per step, ~480 transitions through the U
+
+
+def expert(gt: np.ndarray, t: int) -> np.ndarray:
+    """spec 8: the expert trajectory through the U from the fixed start, along the corridors' centre lines:
+    west along the top corridor, south through the connector, east along the bottom corridor past the end line
+    (spec 1.8); one axis at a time, |a| = 0.1, never near a wall."""
+    x, y = gt[0], gt[1]
+    if y > 3.7 and x > 0.76:
+        return np.array([-EXPERT_SPEED, 0.0], np.float32)
+    if x < 0.8 and y > 0.76:
+        return np.array([0.0, -EXPERT_SPEED], np.float32)
+    if x < 5.4:
+        return np.array([EXPERT_SPEED, 0.0], np.float32)
+    return np.zeros(2, np.float32)

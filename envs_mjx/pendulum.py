@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from mujoco import mjx
 
-from envs_mjx.base import PixelEnv
+from envs_mjx.base import Controller, Offers, PixelEnv, RandomStarts, Score, ScriptedTestset
 
 SRL_HINGE = 3.1415  # spec 2.5: the fixed start is 3.1415 (not exactly pi), slider 0, at rest
 
@@ -35,3 +39,34 @@ class Pendulum(PixelEnv):
         vx, thd = data.qvel[0], data.qvel[1]
         c, s = jnp.cos(th), jnp.sin(th)
         return {"ground_truth": jnp.stack([x, vx, c, s, thd]), "position": jnp.stack([x, c, s])}
+
+    # ---- what the env offers (envs_mjx.base.Offers)
+    @functools.cached_property
+    def offers(self) -> Offers:
+        return Offers(
+            ground_truth=("x", "x_dot", "cos_theta", "sin_theta", "theta_dot"),
+            position=("x", "cos_theta", "sin_theta"),
+            score=Score("return", -312.0, 894.0),  # spec 6.7
+            testset=ScriptedTestset(mode="task", decisions=100, controller=swingup_controller(self.mj_model)),
+            random_starts=RandomStarts(mode="task", options=(("task_horizon", 250), ("terminate_on_fall", False)),
+                                       policy=True))  # spec 5: RAE-explor episodes of 250..281 decisions
+
+
+def swingup_controller(model: mujoco.MjModel) -> Controller:
+    """The test set's controller: energy pumping, the cart pushed against theta_dot cos(theta) until the pole has
+    the energy of the top, with the pole's mass, centre of mass and inertia about the hinge read from ``model``."""
+    pole = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "pole")
+    m, lc = float(model.body_mass[pole]), float(model.body_ipos[pole][2])
+    inertia = float(model.body_inertia[pole][1]) + m * lc**2  # about the hinge axis (y)
+    g = -float(model.opt.gravity[2])
+
+    def control(gt: np.ndarray, t: int) -> np.ndarray:
+        x, xd, cos, sin, thd = gt
+        energy = 0.5 * inertia * thd**2 + m * g * lc * (cos - 1.0)
+        target = 2.0
+        if t == 0:
+            return np.ones(1, np.float32)
+        a = -np.sign(thd * cos) * min(1.0, abs(target - energy)) * np.sign(target - energy) - 0.3 * x - 0.03 * xd
+        return np.clip(np.array([a], np.float32), -1, 1)
+
+    return control

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State
 
-from envs_mjx.base import PixelEnv
+from envs_mjx.base import Offers, PixelEnv
 
 
 def staggered_horizons(horizon: int, stagger: int, num_envs: int) -> np.ndarray:
@@ -30,7 +33,11 @@ class VecEnv:
     ``step`` runs the agents' decisions vmapped, then resets the finished ones; the reset work (initial state and
     its render) is skipped entirely on the steps where no agent is done, and with a fixed start (srl mode) it is
     one init and one render for the whole batch. In srl mode agent i gets the horizon
-    ``staggered_horizons(...)[i]`` for all its episodes.
+    ``staggered_horizons(...)[i]`` for all its episodes. Only the env's public methods are used (``step_once``,
+    ``reset_done``, ``fresh_state``, ``check_action``, ``reset``).
+
+    ``offers`` is the env's :class:`envs_mjx.base.Offers` with its state functions batched: ``bump(state, a)`` gives
+    bool[num_envs], ``exploration.stats(state)`` per-agent arrays.
     """
 
     def __init__(self, env: PixelEnv, num_envs: int):
@@ -61,33 +68,29 @@ class VecEnv:
         info["horizon"] = jnp.asarray(self.horizons)
         return state.replace(info=info)
 
-    @property
-    def rejects_bumps(self) -> bool:
-        """Whether the env has a bump test (the maze): learners then re-sample colliding actions (spec 3.1)."""
-        return hasattr(self.env, "bump")
-
-    def bumps(self, state: State, action: jax.Array) -> jax.Array:
-        """bool[num_envs]: which actions the env would revert (``env.bump``), without stepping."""
-        return jax.vmap(self.env.bump)(state, action)
-
-    def explore_stats(self, state: State) -> dict[str, jax.Array] | None:
-        """Per-agent exploration quantities after a step (``env.explore_stats``), or None for envs without."""
-        fn = getattr(self.env, "explore_stats", None)
-        return None if fn is None else jax.vmap(fn)(state)
+    @functools.cached_property
+    def offers(self) -> Offers:
+        """The env's declarations, their state functions vmapped over the agents."""
+        o = self.env.offers
+        bump = None if o.bump is None else jax.vmap(o.bump)
+        explore = o.exploration
+        if explore is not None:
+            explore = dataclasses.replace(explore, stats=jax.vmap(explore.stats))
+        return dataclasses.replace(o, bump=bump, exploration=explore)
 
     def step(self, state: State, action: jax.Array) -> State:
         """action: float32[num_envs, action_size] in [-1, 1]."""
         action = self.env.check_action(action, (self.num_envs,))
-        state = jax.vmap(self.env._step)(state, action)
+        state = jax.vmap(self.env.step_once)(state, action)
         done = state.done > 0
 
         def reset_some(s: State) -> State:
             if self.env.fixed_start:  # one init and one render for the whole batch, not one per agent
                 k = jax.random.PRNGKey(0)
-                template = self.env._fresh_state(k, k, jnp.int32(0), jnp.int32(0))
-                fresh = jax.vmap(self.env._reset_done, in_axes=(0, None))(s, template)
+                template = self.env.fresh_state(k, k, jnp.int32(0), jnp.int32(0))
+                fresh = jax.vmap(self.env.reset_done, in_axes=(0, None))(s, template)
             else:
-                fresh = jax.vmap(self.env._reset_done)(s)
+                fresh = jax.vmap(self.env.reset_done)(s)
             return _tree_where(done, fresh, s)
 
         return jax.lax.cond(jnp.any(done), reset_some, lambda s: s, state)

@@ -45,7 +45,7 @@ def run(episodes: int, steps: int, distractor: bool, seed: int, zero_every: int 
     @jax.jit
     def jstep(state, action, rgb):
         state = state.replace(pipeline_state=state.pipeline_state.replace(wall_rgb=rgb))
-        new = jenv._step(state, action)
+        new = jenv.step_once(state, action)
         _, seg = jenv.render_full(new.pipeline_state)
         return new, jnp.isin(seg, wall_ids)
 

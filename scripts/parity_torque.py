@@ -9,8 +9,8 @@ Both engines read the same MJCF file (``envs_mjx/assets/NAME.xml``). The script
    geoms, actuators, camera; must agree to 1e-6);
 2. runs the same action sequences from the same initial state (srl mode: pendulum hinge 3.1415, cheetah at its
    MJCF pose) in both: ``zero``, ``random`` (uniform in [-1, 1], seeded), ``sinusoid`` (pendulum 0.3 cos(2 pi t/20),
-   which keeps the cart off its limits; cheetah the anti-phase gait of ``xsrl_jax.evaluate.cheetah_gait``) and,
-   for the pendulum, ``swingup`` (the energy-pumping controller ``xsrl_jax.evaluate.pendulum_swingup`` run closed
+   which keeps the cart off its limits; cheetah the anti-phase gait of ``envs_mjx.cheetah.gait``) and,
+   for the pendulum, ``swingup`` (the energy-pumping controller ``envs_mjx.pendulum.swingup_controller`` run closed
    loop on MJX; its actions are replayed in PyBullet; its closed-loop return on each engine is reported too);
 3. reports per horizon (1, 10, 50, 250 decisions, over decisions 1..h): state RMSE (qpos, qvel), reward agreement
    (mean abs difference, Pearson correlation), each engine's return (and the cheetah's score, its accumulated
@@ -57,7 +57,11 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from envs_bullet import torque  # noqa: E402
-from xsrl_jax.evaluate import cheetah_gait, pendulum_swingup  # noqa: E402
+import envs_mjx  # noqa: E402
+from envs_mjx.cheetah import gait as cheetah_gait  # noqa: E402
+from envs_mjx.pendulum import swingup_controller  # noqa: E402
+
+pendulum_swingup = swingup_controller(envs_mjx.make("pendulum").mj_model)  # the test set's controller
 
 VARIANTS = {
     "mjx": "the shipped MJX env (envs_mjx.make(name))",

@@ -26,8 +26,9 @@ from collections import defaultdict
 
 import numpy as np
 
+import envs_mjx
 from xsrl_jax.logging import read_metrics
-from xsrl_jax.transfer import LABELS, SCORE_RANGE, normalise_score
+from xsrl_jax.transfer import LABELS, env_score, normalise_score
 
 ENV_ORDER = ["maze", "pendulum", "cheetah"]
 ROW_ORDER = ["XSRL", "XSRL-MaxEnt", "XSRL-random", "RAE", "RAE-explor", "random network", "ground truth",
@@ -129,7 +130,7 @@ def markdown(tab: dict, srl: list[dict]) -> str:
             b.append(f"{c['iqm']:.3f} [{c['iqm_ci'][0]:.3f}, {c['iqm_ci'][1]:.3f}]" if c else "-")
         lines.append(f"| {lab} | " + " | ".join(a + b) + " |")
     lines.append("")
-    lines.append("constants (lo, hi): " + ", ".join(f"{e} {SCORE_RANGE[e]}" for e in envs if e in SCORE_RANGE))
+    lines.append("constants (lo, hi): " + ", ".join(f"{e} {(env_score(e).low, env_score(e).high)}" for e in envs if e in envs_mjx.names()))
     if srl:
         lines += ["", "## Figure 4: test-set prediction error at the end of SRL training (per-image SSE / n_stack)", "",
                   "| env | method | mean ± std (n) |", "|---|---|---|"]

@@ -44,7 +44,7 @@ def test_first_person_frames_match_the_original(env, name):
 
 
 def test_kinematics_heading_and_bumps(env):
-    step = jax.jit(env._step)
+    step = jax.jit(env.step_once)
     s = _state(env, 5.25, 3.75, 1.0)
     s = step(s, jnp.array([-1.0, 0.0]))  # west, free
     np.testing.assert_allclose(s.obs["ground_truth"][:2], [5.25 - mz.POS_MULTIPLIER, 3.75], atol=1e-6)
@@ -78,7 +78,7 @@ def test_bump_test_geometry():
 def test_distractor_recolours_only_its_wall():
     env = envs_mjx.make("maze", distractor=True)
     s = _state(env, 5.25, 3.75, 0.0)  # facing the distractor wall (spec 1.6)
-    s1 = jax.jit(env._step)(s, jnp.array([0.0, 0.0]))
+    s1 = jax.jit(env.step_once)(s, jnp.array([0.0, 0.0]))
     rgb = np.asarray(s1.pipeline_state.wall_rgb)
     assert not np.allclose(rgb, env._wall_rgb0) and np.all(rgb * 255 <= 254.5)
     full0, seg0 = jax.jit(env.render_full)(s.pipeline_state)
@@ -88,10 +88,10 @@ def test_distractor_recolours_only_its_wall():
     distractor = int(env.wall_geom_ids[-1])
     assert changed.any() and np.all(np.asarray(seg0)[changed] == distractor)
     # a reset keeps the colour (spec 1.6), and without the option the colour never changes
-    r = jax.jit(lambda st: env._reset_done(st))(s1)
+    r = jax.jit(lambda st: env.reset_done(st))(s1)
     np.testing.assert_array_equal(r.pipeline_state.wall_rgb, rgb)
     plain = envs_mjx.make("maze")
-    s2 = jax.jit(plain._step)(_state(plain, 5.25, 3.75, 0.0), jnp.array([0.0, 0.0]))
+    s2 = jax.jit(plain.step_once)(_state(plain, 5.25, 3.75, 0.0), jnp.array([0.0, 0.0]))
     np.testing.assert_array_equal(s2.pipeline_state.wall_rgb, plain._wall_rgb0)
 
 
@@ -110,9 +110,9 @@ def test_task_mode_goal_reward_and_success():
     s = jax.tree.map(lambda x: x[0], states)
     g = s.pipeline_state.goal
     near = s.replace(pipeline_state=s.pipeline_state.replace(pos=g + jnp.array([0.1, 0.0])))
-    out = jax.jit(env._step)(near, jnp.array([-0.1, 0.0]))
+    out = jax.jit(env.step_once)(near, jnp.array([-0.1, 0.0]))
     assert float(out.reward) == 0.0 and float(out.info["score"]) == 1.0
-    out = jax.jit(env._step)(s, jnp.array([0.0, 0.0]))
+    out = jax.jit(env.step_once)(s, jnp.array([0.0, 0.0]))
     assert float(out.reward) == -1.0 and float(out.info["score"]) == 0.0
 
 

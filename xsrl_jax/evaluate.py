@@ -3,8 +3,8 @@
     python -m xsrl_jax.evaluate run_dir=runs/pendulum_xsrl_s0 [epoch=N]
 
 A test dataset is one scripted trajectory of ``N`` decisions (spec 8: the original's files are lost and no code
-made them; they held ~400 physics steps = 100 decisions of a trained SAC policy): the pendulum swings up under an
-energy-pumping controller from a task-mode start, the cheetah runs a sinusoidal gait from the srl start. Saved as
+made them; they held ~400 physics steps = 100 decisions of a trained SAC policy), run by the controller the env
+declares (``env.offers.testset``: its mode, length and controller, e.g. an energy-pumping swing-up). Saved as
 ``.npz`` with ``observations: uint8[N+1, 3*n_stack, 64, 64]`` (entry 0 = reset obs), ``actions: float32[N, A]`` and
 ``measures: float32[N+1, D]`` (ground truth), regenerated from a fixed seed when missing.
 """
@@ -22,69 +22,27 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
-from envs_mjx.base import _check_range as check_range
+from envs_mjx.base import check_range
 
-TESTSET_DECISIONS = 100
 TESTSET_SEED = 115  # spec 8: the original's seed_testDataset
 
-
-def pendulum_swingup(gt: np.ndarray, t: int) -> np.ndarray:
-    """Energy pumping: push the cart against theta_dot cos(theta) until the pole has the energy of the top."""
-    x, xd, cos, sin, thd = gt
-    m, inertia, lc, g = 5.018592, 0.2665395 + 5.018592 * 0.3**2, 0.3, 9.8  # pole of envs_mjx/assets/pendulum.xml
-    energy = 0.5 * inertia * thd**2 + m * g * lc * (cos - 1.0)
-    target = 2.0
-    if t == 0:
-        return np.ones(1, np.float32)
-    a = -np.sign(thd * cos) * min(1.0, abs(target - energy)) * np.sign(target - energy) - 0.3 * x - 0.03 * xd
-    return np.clip(np.array([a], np.float32), -1, 1)
-
-
-def cheetah_gait(gt: np.ndarray, t: int) -> np.ndarray:
-    """A sinusoidal gait: back and front legs in anti-phase, about 1.5 strides per second."""
-    phase = 2 * np.pi * 0.1 * t
-    offsets = np.array([0.0, 0.6, 1.2, np.pi, np.pi + 0.6, np.pi + 1.2])
-    return (0.8 * np.sin(phase + offsets)).astype(np.float32)
-
-
-MAZE_SPEED = 0.1  # |a| per axis of the expert path: 0.025 m per step, ~480 transitions through the U
-
-
-def maze_expert(gt: np.ndarray, t: int) -> np.ndarray:
-    """spec 8: the expert trajectory through the U from the fixed start, along the corridors' centre lines:
-    west along the top corridor, south through the connector, east along the bottom corridor past the end line
-    (spec 1.8); one axis at a time, |a| = 0.1, never near a wall."""
-    x, y = gt[0], gt[1]
-    if y > 3.7 and x > 0.76:
-        return np.array([-MAZE_SPEED, 0.0], np.float32)
-    if x < 0.8 and y > 0.76:
-        return np.array([0.0, -MAZE_SPEED], np.float32)
-    if x < 5.4:
-        return np.array([MAZE_SPEED, 0.0], np.float32)
-    return np.zeros(2, np.float32)
-
-
-SCRIPTS: dict[str, tuple[str, Callable[[np.ndarray, int], np.ndarray]]] = {
-    "pendulum": ("task", pendulum_swingup),
-    "cheetah": ("srl", cheetah_gait),
-    "maze": ("srl", maze_expert),
-}
 NOT_IN_TESTSET = ("srl_horizon", "srl_stagger", "task_horizon", "check_actions")  # env options that do not change
 # what a test trajectory shows
-DECISIONS = {"maze": 480}  # spec 8: the original's maze test set has >= 441 transitions
 
 
 def make_testset(name: str, options: dict | None = None, decisions: int | None = None,
                  seed: int = TESTSET_SEED) -> dict[str, np.ndarray]:
-    if name not in SCRIPTS:
-        raise ValueError(f"no test-set script for env {name!r}; envs with one: {sorted(SCRIPTS)}")
-    mode, policy = SCRIPTS[name]
-    decisions = decisions or DECISIONS.get(name, TESTSET_DECISIONS)
+    script = envs_mjx.offers(name).testset  # the env's scripted trajectory: its mode, length and controller
+    if script is None:
+        raise ValueError(f"env {name!r} declares no test-set script; envs with one: "
+                         f"{[n for n in envs_mjx.names() if envs_mjx.offers(n).testset is not None]}")
+    decisions = decisions or script.decisions
     options = {k: v for k, v in (options or {}).items() if k not in NOT_IN_TESTSET}
     options.update(srl_horizon=decisions + 1, task_horizon=decisions + 1)  # one episode holds the whole path
     # the actions are checked here, on the host: a range check inside jit is a host callback, and JAX's persistent
     # cache keeps no program with one, so every process would compile this step again
-    env = envs_mjx.make(name, mode=mode, check_actions=False, **options)
+    env = envs_mjx.make(name, mode=script.mode, check_actions=False, **options)
+    policy = env.offers.testset.controller
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(jax.random.PRNGKey(seed))
     obs, acts, meas = [np.asarray(state.obs["pixels"])], [], [np.asarray(state.obs["ground_truth"])]
@@ -176,7 +134,7 @@ def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
     xcfg = train.algo_config(cfg["algo"], int(cfg["num_envs"]))
     from xsrl_jax import host
 
-    if cfg["env"]["name"] in host.HOST_ENVS:  # maze_bullet: no PyBullet env is started to evaluate its run
+    if cfg["env"]["name"] in host.HOST_ENVS:  # a host env: none is started to evaluate its run
         hc = host.HostConfig()
         spec = xsrl.Spec(n_stack=hc.n_stack, action_dim=host.ACTION_SIZE, image_size=hc.image_size)
         target = host.carry_template(int(cfg["num_envs"]), xcfg, spec)

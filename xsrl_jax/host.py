@@ -1,8 +1,8 @@
-"""XSRL on a host env: the PyBullet maze (``env=maze_bullet``) stepped in numpy, the same jitted updates.
+"""XSRL on a host env (``envs_bullet.adapter``, e.g. a PyBullet env) stepped in numpy, the same jitted updates.
 
 The training step is the one of :func:`xsrl_jax.xsrl.make_step`, cut at the env: the actions come from the jitted
-``act``, colliding ones are re-drawn against the env's own bump test (spec 3.1: the original's rejection loop, up to
-``max_resample`` rounds), ``envs_bullet.vector.VecMaze`` steps the 32 PyBullet mazes, and the jitted
+``act``, colliding ones are re-drawn against the env's declared bump test (spec 3.1: the original's rejection loop,
+up to ``max_resample`` rounds), the host env's ``vec`` steps its agents, and the jitted
 :func:`xsrl_jax.xsrl.learn` does everything after the env step. Only the env step, the bump test and the loop over
 steps run in Python. The carry is the same :class:`xsrl_jax.xsrl.Carry` with the current observations (uint8
 pixels) as its ``env_state``; the PyBullet envs' own state (poses, counters, RNGs) is saved beside each checkpoint by
@@ -11,67 +11,38 @@ the trainer, so a killed run resumes exactly.
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs_bullet import adapter
 from xsrl_jax import xsrl
 from xsrl_jax.checkpoint import template
 
-HOST_ENVS = ("maze_bullet",)
-# env options of maze_bullet -> VecMaze / MazeEnv keywords (srl_horizon is the base of the 500..531 stagger)
-MAZE_BULLET_OPTIONS = {"distractor": "distractor", "srl_horizon": "horizon", "workers": "workers"}
-ACTION_SIZE = 2  # the TurtleBot's wheel velocities
+HOST_ENVS = adapter.HOST_ENVS
+HostConfig = adapter.HostConfig
+HostEnv = adapter.HostEnv
+ACTION_SIZE = adapter.action_size(HOST_ENVS[0])  # the one host env's (a restore template needs no env)
 
 
-@dataclasses.dataclass(frozen=True)
-class HostConfig:
-    n_stack: int = 1
-    image_size: int = 64
-    mode: str = "srl"
-
-
-class HostEnv:
-    """``VecMaze`` with what the trainer asks of an env. ``env`` is the JAX twin with the same options, used only
-    for the discovery-policy video (its frames equal PyBullet's, scripts/parity_maze.py)."""
-
-    def __init__(self, num_envs: int, seed: int, options: dict):
-        from envs_bullet.vector import VecMaze
-
-        import envs_mjx
-
-        unknown = sorted(set(options) - set(MAZE_BULLET_OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown option(s) {unknown} for env 'maze_bullet'; valid options: "
-                             f"{sorted(MAZE_BULLET_OPTIONS)}")
-        kw = {MAZE_BULLET_OPTIONS[k]: v for k, v in options.items()}
-        self.vec = VecMaze(num_envs, seed=seed, mode="srl", **kw)
-        twin = {k: v for k, v in options.items() if k in ("distractor", "srl_horizon")}
-        self.env = envs_mjx.make("maze", check_actions=False, **twin)
-        self.num_envs = num_envs
-        self.config = HostConfig()
-        self.action_size = ACTION_SIZE
-        self.testset = testset_of(options)
-
-    def close(self) -> None:
-        self.vec.close()
+def make(name: str, num_envs: int, seed: int, options: dict) -> HostEnv:
+    """Host env ``name`` (``envs_bullet.adapter``) with ``num_envs`` agents, agent i seeded ``seed + i + 1``."""
+    return adapter.make(name, num_envs, seed, options)
 
 
 def init_carry(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec, key: jax.Array) -> xsrl.Carry:
     """As :func:`xsrl_jax.xsrl.init_carry`, with the PyBullet envs reset (their seeds: run seed + i + 1)."""
     nets = xsrl.make_nets(cfg, spec)
-    st, (_, k_s, k_run) = jax.jit(lambda k: xsrl.init_learner(cfg, spec, k))(key)  # the JAX maze's program
+    st, (_, k_s, k_run) = jax.jit(lambda k: xsrl.init_learner(cfg, spec, k))(key)  # the JAX envs' program
     pixels = jnp.asarray(henv.vec.reset()["pixels"])
     s0 = jax.jit(lambda st, o, k: xsrl.reset_state(nets, cfg, st.phi, xsrl.pixels_to_input(o), k,
                                                     spec.action_dim))(st, pixels, k_s)
     return xsrl.Carry(st, pixels, s0, k_run)
 
 
-def testset_of(options: dict) -> tuple[str, dict]:
-    """The test set of a maze_bullet run: the JAX maze's (the twins' frames agree), with the run's distractor."""
-    return "maze", {k: v for k, v in options.items() if k == "distractor"}
+def testset_of(options: dict, name: str = HOST_ENVS[0]) -> tuple[str, dict]:
+    """The (JAX env, options) whose test set evaluates a run of host env ``name``."""
+    return adapter.testset_of(name, options)
 
 
 def carry_template(num_envs: int, cfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> xsrl.Carry:
@@ -101,7 +72,8 @@ def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
         return xsrl.learn(nets, cfg, spec, st, s, px(o_t), a, eps, px(o_next), lambda: px(o_new), done, k)
 
     end = jax.jit(lambda st, k: xsrl.epoch_end(nets, cfg, st, k))
-    visits = jax.jit(lambda xy: xsrl.visit_map(xy, henv.env.visit_extent, cfg.visit_cell))
+    explore = henv.offers.exploration
+    visits = jax.jit(lambda xy: xsrl.visit_map(xy, explore.extent, cfg.visit_cell))
 
     def epoch(carry: xsrl.Carry) -> tuple[xsrl.Carry, dict]:
         st, s, pixels, key = carry.xsrl, carry.s, carry.env_state, carry.key
@@ -110,22 +82,23 @@ def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
             key, k_act, k_reset, k_res = split4(key)
             a, eps = act(st, s, k_act)
             a, eps = np.array(a), np.array(eps)
-            bad = henv.vec.bumps(a)
+            bad = henv.offers.bump(None, a)
             rounds = 0
             while bad.any() and rounds < cfg.max_resample:  # spec 3.1: re-draw the colliding agents only
                 k_res, k = split2(k_res)
                 a2, e2 = act(st, s, k)
                 a[bad], eps[bad] = np.asarray(a2)[bad], np.asarray(e2)[bad]
-                bad &= henv.vec.bumps(a)
+                bad &= henv.offers.bump(None, a)
                 rounds += 1
             obs, _, done, info = henv.vec.step(a)
             st, s, step_logs = learn(st, s, pixels, jnp.asarray(a), jnp.asarray(eps),
                                      info["last_obs"]["pixels"], obs["pixels"], jnp.asarray(done), k_reset)
             pixels = jnp.asarray(obs["pixels"])
             step_logs = dict(step_logs)
+            stats = explore.stats(info)
             step_logs.update({"bump/resample_rounds": np.int32(rounds), "bump/unresolved": np.int32(bad.sum()),
-                              "explore/end_reached": bool(info["end_reached"].any())})
-            xys.append(info["last_obs"]["ground_truth"][:, :2])
+                              "explore/end_reached": bool(stats["end_reached"].any())})
+            xys.append(stats["xy"])
             logs.append(step_logs)
         stacked = {k: np.stack([np.asarray(x[k]) for x in logs]) for k in logs[0]}
         key, k = split2(key)

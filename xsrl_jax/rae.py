@@ -10,12 +10,12 @@ coupled L2 weight decay (1e-7), the encoder none; lr 1e-4; early stopping as XSR
 architecture with output ``state_dim`` and the decoder omega's, ending in a sigmoid.
 
 Data: ``RAE`` takes uniform random actions from the fixed srl start, episodes 500..531 decisions. ``RAE-explor``
-(``rae.explor=true``) starts episodes from random states (task-mode initial states) with episodes of 250..281
-decisions and, for pendulum and cheetah, at each step flips one coin for the whole batch: with probability 0.5 all
-agents take the *stochastic* action of a ground-truth SAC policy saved by ``xsrl_jax.transfer``
-(``rae.explor_policy``), otherwise uniform random actions (spec 5). In the maze, RAE-explor resets to random
-positions (zone sampling) with episodes of 50..81 steps and only random actions, and every random action that would
-hit a wall is drawn again (on device, ``lax.while_loop``), as the original's rejection loop.
+(``rae.explor=true``) starts episodes from the random states the env declares (``offers.random_starts``: its mode,
+options such as the episode length, e.g. 250..281 decisions from task-mode initial states) and, where the env's
+random starts take a policy, at each step flips one coin for the whole batch: with probability 0.5 all agents take
+the *stochastic* action of a ground-truth SAC policy saved by ``xsrl_jax.transfer`` (``rae.explor_policy``),
+otherwise uniform random actions (spec 5). In an env with a bump test (``offers.bump``), every random action that
+would hit a wall is drawn again (on device, ``lax.while_loop``), as the original's rejection loop.
 
 The run directory has the layout of an XSRL run (``config.json``, ``checkpoints/``, ``metrics.jsonl``,
 ``summary.json`` with the test-set reconstruction error, spec 5 ``AE_nextObsEval``).
@@ -46,9 +46,7 @@ from xsrl_jax import xsrl
 from xsrl_jax.checkpoint import Checkpointer, template
 
 IMAGE_PIXELS = 3 * 64 * 64  # spec 5: pp = prod([3, 64, 64]) / state_dim (not multiplied by n_stack)
-EXPLOR_HORIZON = 250  # spec 5: RAE-explor torque envs, episodes of 250..281 decisions
 EXPLOR_STAGGER = 31
-MAZE_EXPLOR_HORIZON = 50  # spec 5: RAE-explor maze, episodes of 50..81 steps
 MAX_BUMP_TRIES = 500  # spec 3.1: the original's rejection loop asserts after 500 tries
 
 
@@ -162,20 +160,21 @@ def make_env(env_cfg: dict, cfg: RAEConfig):
     options = dict(env_cfg.get("options") or {})
     if not cfg.explor:
         return envs_mjx.make(name, mode="srl", num_envs=cfg.num_envs, check_actions=False, **options)
-    if name == "maze":  # spec 5: random reset position (zone sampling) and heading, episodes of 50..81 steps
-        options.setdefault("start", "random")
-        options.setdefault("srl_horizon", MAZE_EXPLOR_HORIZON)
-        return envs_mjx.make(name, mode="srl", num_envs=cfg.num_envs, check_actions=False, **options)
-    options.setdefault("task_horizon", EXPLOR_HORIZON)
-    options.setdefault("terminate_on_fall", False)
-    venv = envs_mjx.make(name, mode="task", num_envs=cfg.num_envs, check_actions=False, **options)
-    venv.horizons = staggered_horizons(venv.config.task_horizon, EXPLOR_STAGGER, cfg.num_envs)
+    starts = envs_mjx.offers(name).random_starts  # spec 5: the env's random starts and exploration horizon
+    if starts is None:
+        raise RAEError(f"env {name!r} declares no random starts: RAE-explor needs them")
+    for k, v in starts.options:
+        options.setdefault(k, v)
+    venv = envs_mjx.make(name, mode=starts.mode, num_envs=cfg.num_envs, check_actions=False, **options)
+    if starts.mode == "task":  # VecEnv staggers srl horizons only; RAE-explor staggers these too
+        venv.horizons = staggered_horizons(venv.config.task_horizon, EXPLOR_STAGGER, cfg.num_envs)
     return venv
 
 
 def explor_policy(env_name: str, cfg: RAEConfig) -> Callable | None:
-    """RAE-explor on pendulum/cheetah: the stochastic ground-truth SAC policy ``(gt[B, D], key) -> a[B, A]``."""
-    if not cfg.explor or env_name == "maze":
+    """RAE-explor on envs whose random starts take a policy: the stochastic ground-truth SAC policy
+    ``(gt[B, D], key) -> a[B, A]``."""
+    if not cfg.explor or not envs_mjx.offers(env_name).random_starts.policy:
         return None
     if not cfg.explor_policy:
         raise RAEError(f"RAE-explor on {env_name} takes half its steps from a ground-truth SAC policy: pass "
@@ -189,8 +188,9 @@ def explor_policy(env_name: str, cfg: RAEConfig) -> Callable | None:
 
 
 def resample_bumps(env, env_state, a: jax.Array, key: jax.Array, max_tries: int = MAX_BUMP_TRIES):
-    """spec 3.1/5 (maze): uniform actions that would hit a wall are drawn again, agent by agent, until none does
-    (at most ``max_tries`` rounds). Returns (actions, number of agents still colliding)."""
+    """spec 3.1/5 (an env with a bump test, ``env.offers.bump``): uniform actions that would hit a wall are drawn
+    again, agent by agent, until none does (at most ``max_tries`` rounds). Returns (actions, number of agents still
+    colliding)."""
     bumps = jax.vmap(env.bump)
 
     def cond(c):
@@ -210,7 +210,7 @@ def resample_bumps(env, env_state, a: jax.Array, key: jax.Array, max_tries: int 
 def make_step(venv, cfg: RAEConfig, n_stack: int, policy: Callable | None):
     nets = make_nets(cfg, n_stack)
     A = venv.action_size
-    has_bump = hasattr(venv.env, "bump")  # the maze: no random action hits a wall (spec 5)
+    has_bump = venv.offers.bump is not None  # no random action hits a wall (spec 5)
 
     def step(carry: Carry) -> tuple[Carry, dict]:
         key, k_act, k_coin, k_pi, k_bump = jax.random.split(carry.key, 5)

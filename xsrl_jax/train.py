@@ -51,14 +51,14 @@ def env_names() -> list[str]:
 
 
 def make_env(env_cfg: dict, num_envs: int, seed: int = 0):
-    """A ``VecEnv`` of a JAX env, or a :class:`xsrl_jax.host.HostEnv` (``maze_bullet``; agent i seeded
+    """A ``VecEnv`` of a JAX env, or a :class:`xsrl_jax.host.HostEnv` (PyBullet; agent i seeded
     ``seed + i + 1`` as the original)."""
     name = env_cfg["name"]
     if name not in env_names():
         raise ValueError(f"unknown env {name!r}; valid names: {env_names()}")
     options = dict(env_cfg.get("options") or {})
     if name in host.HOST_ENVS:
-        return host.HostEnv(num_envs, seed, options)
+        return host.make(name, num_envs, seed, options)
     return envs_mjx.make(name, mode="srl", num_envs=num_envs, check_actions=False, **options)
 
 
@@ -218,12 +218,13 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
         else:
             epoch_fn = progs.epoch
     carry, meta, epoch, stopper = start_or_resume(ckpt, carry, cfg, resume_step)
-    end_detection = None  # maze: when an agent first crossed the end-of-maze line (Figure 6)
+    end_detection = None  # envs with an exploration map: when an agent first crossed its end line (Figure 6)
     if meta is not None:
         end_detection = meta.get("end_detection")
         if on_host:
             if "env_state" not in meta:
-                raise CheckpointError(f"checkpoint in {run_dir} has no PyBullet env state: cannot resume maze_bullet")
+                raise CheckpointError(f"checkpoint in {run_dir} has no host env state: cannot resume "
+                                      f"{cfg['env']['name']}")
             obs = venv.vec.set_state(meta["env_state"])
             if not np.array_equal(obs["pixels"], np.asarray(carry.env_state)):
                 raise CheckpointError(f"the PyBullet env state saved in {run_dir} does not reproduce the saved "
@@ -269,7 +270,7 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
             logger.scalars(step, scalars)
             if "explore/end_reached" in logs["steps"]:
                 end_detection = _explore(logger, run_dir, logs, epoch, step, steps_per_epoch, xcfg, end_detection,
-                                         int(cfg.get("visit_every", 1)), venv.env.visit_extent)
+                                         int(cfg.get("visit_every", 1)), venv.offers.exploration)
                 scalars_end = {"explore/end_reached": float(end_detection is not None)}
                 if end_detection is not None:
                     scalars_end["explore/end_steps"] = float(end_detection["gradients"])
@@ -300,7 +301,7 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
         ckpt.close()
     summary.update(epochs=epoch, steps=epoch * steps_per_epoch, final_loss=stopper.history[-1] if stopper.history
                    else None, loss_history=stopper.history)
-    if hasattr(venv.env, "explore_stats"):
+    if venv.offers.exploration is not None:
         summary["end_detection"] = end_detection
     if epoch:
         summary["test_next_frame_error"] = float(eval_fn(carry.xsrl.phi, carry.xsrl.omega))
@@ -310,8 +311,8 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
 
 
 def _explore(logger: RunLogger, run_dir: str, logs: dict, epoch: int, step: int, steps_per_epoch: int,
-             xcfg: xsrl.XSRLConfig, end_detection: dict | None, visit_every: int, extent) -> dict | None:
-    """The maze's exploration record: the first training step at which any agent crossed the end-of-maze line
+             xcfg: xsrl.XSRLConfig, end_detection: dict | None, visit_every: int, exploration) -> dict | None:
+    """The exploration record: the first training step at which any agent crossed the env's end line
     (spec 1.8, ``end_detection.json`` as the original's endDetection.json) and the map of visited positions."""
     reached = np.asarray(logs["steps"]["explore/end_reached"])
     if end_detection is None and reached.any():
@@ -324,12 +325,13 @@ def _explore(logger: RunLogger, run_dir: str, logs: dict, epoch: int, step: int,
         visits = np.asarray(logs["epoch"]["visits"])
         os.makedirs(os.path.join(run_dir, "visits"), exist_ok=True)
         np.save(os.path.join(run_dir, "visits", f"visits_E{epoch:06d}.npy"), visits)
-        logger.image(step, "explore/visits", visit_image(visits, extent))
+        logger.image(step, "explore/visits", visit_image(visits, exploration))
     return end_detection
 
 
-def visit_image(visits: np.ndarray, extent, scale: int = 4) -> np.ndarray:
-    """A visit-count map (row = y) as an RGB image with y up, log colour scale, maze walls drawn in black."""
+def visit_image(visits: np.ndarray, exploration, scale: int = 4) -> np.ndarray:
+    """A visit-count map (row = y) as an RGB image with y up, log colour scale, the env's walls
+    (``exploration``: its declared ``envs_mjx.base.Exploration``) drawn in black."""
     from matplotlib import colormaps
 
     v = np.log1p(visits.astype(np.float64))
@@ -337,15 +339,12 @@ def visit_image(visits: np.ndarray, extent, scale: int = 4) -> np.ndarray:
     img = (colormaps["viridis"](v)[..., :3] * 255).astype(np.uint8)
     img[visits == 0] = 255
     img = img[::-1].repeat(scale, 0).repeat(scale, 1)  # y up
-    (x0, x1), (y0, y1) = extent
+    (x0, x1), (y0, y1) = exploration.extent
     h, w = img.shape[:2]
-    from envs_mjx.maze import UNIT
 
     def px(x, y):
         return int(round((x - x0) / (x1 - x0) * (w - 1))), int(round((y1 - y) / (y1 - y0) * (h - 1)))
-    for (xa, ya), (xb, yb) in [((0, 0), (6, 0)), ((0, 4.5), (6, 4.5)), ((0, 0), (0, 4.5)), ((UNIT, UNIT), (6, UNIT)),
-                               ((UNIT, 2 * UNIT), (6, 2 * UNIT)), ((UNIT, UNIT), (UNIT, 2 * UNIT)), ((6, 0), (6, UNIT)),
-                               ((6, 2 * UNIT), (6, 4.5))]:
+    for (xa, ya), (xb, yb) in exploration.walls:
         (ca, ra), (cb, rb) = px(xa, ya), px(xb, yb)
         img[min(ra, rb):max(ra, rb) + 1, min(ca, cb):max(ca, cb) + 1] = 0
     return img

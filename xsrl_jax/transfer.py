@@ -45,10 +45,6 @@ from xsrl_jax.checkpoint import Checkpointer, CheckpointError, template
 
 REPRS = ("xsrl", "rae", "random_network", "ground_truth", "position", "open_loop")
 PIXEL_REPRS = ("xsrl", "rae", "random_network")
-# spec 6.7: y_norm = (y - lo) / (hi - lo), the open-loop and ground-truth averages of the original (rl/plot.py)
-SCORE_RANGE = {"cheetah": (7.6, 2646.0), "pendulum": (-312.0, 894.0), "maze": (0.0, 1.0)}
-# what the score is (spec 6.6)
-SCORE_NAME = {"cheetah": "accumulated progress", "pendulum": "return", "maze": "success within the horizon"}
 LABELS = {"xsrl": "XSRL", "xsrl_maxent": "XSRL-MaxEnt", "xsrl_random": "XSRL-random", "rae": "RAE",
           "rae_explor": "RAE-explor", "random_network": "random network", "ground_truth": "ground truth",
           "position": "position", "open_loop": "open-loop"}
@@ -58,12 +54,17 @@ class ReprError(ValueError):
     """A representation that cannot be built: missing or mismatched run directory, unknown name, ..."""
 
 
+def env_score(env_name: str) -> envs_mjx.base.Score:
+    """What the env's score is (spec 6.6) and its normalisation constants (spec 6.7), as the env declares them."""
+    if env_name not in envs_mjx.names():
+        raise ValueError(f"no normalisation constants for env {env_name!r}; known: {envs_mjx.names()}")
+    return envs_mjx.offers(env_name).score
+
+
 def normalise_score(env_name: str, score):
-    """spec 6.7: (score - lo) / (hi - lo) with the original's constants."""
-    if env_name not in SCORE_RANGE:
-        raise ValueError(f"no normalisation constants for env {env_name!r}; known: {sorted(SCORE_RANGE)}")
-    lo, hi = SCORE_RANGE[env_name]
-    return (np.asarray(score, np.float64) - lo) / (hi - lo)
+    """spec 6.7: (score - lo) / (hi - lo) with the original's constants (the open-loop and ground-truth averages of
+    the original's rl/plot.py)."""
+    return env_score(env_name).normalise(score)
 
 
 # ------------------------------------------------------------------------------------------------------ envs
@@ -102,7 +103,7 @@ def _obs_key_repr(name: str, key: str, env) -> Representation:
     if key not in sizes:
         have = sorted(k for k in sizes if k not in ("pixels",))
         raise ReprError(f"representation {name!r} needs the env observation {key!r}, which env "
-                        f"{type(env).__name__.lower()} does not have (it has {have})")
+                        f"{envs_mjx.name_of(env)} does not have (it has {have})")
     dim = int(np.prod(sizes[key]))
     empty = jnp.zeros((0,), jnp.float32)
 
@@ -169,10 +170,7 @@ def _check_env(run_cfg: dict, run_dir: str, env, what: str) -> None:
 
 
 def _env_name(env) -> str:
-    for name in envs_mjx.names():
-        if type(env).__name__.lower() == name:
-            return name
-    return type(env).__name__.lower()
+    return envs_mjx.name_of(env)
 
 
 def _restore(ckpt_dir: str, target, epoch: int | None, run_dir: str, what: str):
@@ -609,7 +607,7 @@ def run(cfg: dict) -> dict:
                                       "env": env_name, "repr": rep.name})
         result = {
             "env": env_name, "repr": rep.name, "label": _label(rep), "seed": seed, "repr_meta": rep.meta,
-            "score_name": SCORE_NAME.get(env_name, "score"), "final_episodes": n_final,
+            "score_name": env_score(env_name).name, "final_episodes": n_final,
             "final_score": score, "final_score_std": float(final["std"]),
             "final_score_normalised": float(normalise_score(env_name, score)),
             "final_return": float(final["reward"]), "final_scores": final["score"],

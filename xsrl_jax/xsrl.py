@@ -53,8 +53,8 @@ class XSRLConfig:
     reset_margin: float = 0.05
     reset_patience: int = 2
     keep_first_after: int = 5
-    max_resample: int = 500  # maze: colliding actions are re-drawn up to this many times (spec 3.1)
-    visit_cell: float = 0.1  # maze: cell size (m) of the per-epoch map of visited positions
+    max_resample: int = 500  # envs with a bump test: colliding actions are re-drawn up to this many times (spec 3.1)
+    visit_cell: float = 0.1  # envs with an exploration map: its cell size (m), one map per epoch
     init: str = "torch"
     impl: str = "auto"
 
@@ -451,7 +451,7 @@ class Carry:
 
 def learn(nets: Nets, cfg: XSRLConfig, spec: Spec, st: XSRLState, s: jax.Array, o_t: jax.Array, a: jax.Array,
           eps: jax.Array, o_next: jax.Array, o_new: Callable[[], jax.Array], done: jax.Array, key: jax.Array):
-    """Everything of a training step after the env step (the part a host env, such as PyBullet's maze, shares).
+    """Everything of a training step after the env step (the part a host-stepped env shares).
 
     o_t, o_next: float32[B, H, W, C] (o_{t+1} before any reset); ``o_new()`` gives the observations after the
     resets (only called on steps where some agent is ``done: bool[B]``). Returns (state, s_{t+1}, logs)."""
@@ -492,16 +492,15 @@ def make_step(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carry
         o_t = pixels_to_input(carry.env_state.obs["pixels"])
         a, eps = act(nets, cfg, st, carry.s, k_act, A)
         logs = {}
-        if getattr(env, "rejects_bumps", False):  # spec 3.1: agents never bump during XSRL training
-            a, eps, tries, left = resample_bumps(lambda aa: env.bumps(carry.env_state, aa),
+        if env.offers.bump is not None:  # spec 3.1: agents never bump during XSRL training
+            a, eps, tries, left = resample_bumps(lambda aa: env.offers.bump(carry.env_state, aa),
                                                  lambda k: act(nets, cfg, st, carry.s, k, A), a, eps, k_res,
                                                  cfg.max_resample)
             logs.update({"bump/resample_rounds": tries, "bump/unresolved": left})
         env_state = env.step(carry.env_state, a)
         o_next = pixels_to_input(env_state.info["last_obs"]["pixels"])  # o_{t+1}, before any auto-reset
-        stats_fn = getattr(env, "explore_stats", None)
-        stats = None if stats_fn is None else stats_fn(env_state)
-        if stats is not None:  # the maze: where the agents are, and whether one reached the far end (Figure 6)
+        if env.offers.exploration is not None:  # where the agents are, whether one reached the far end (Figure 6)
+            stats = env.offers.exploration.stats(env_state)
             logs["explore/xy"] = stats["xy"]
             logs["explore/end_reached"] = jnp.any(stats["end_reached"])
         st, s_new, llogs = learn(nets, cfg, spec, st, carry.s, o_t, a, eps, o_next,
@@ -553,7 +552,7 @@ def make_epoch(env, cfg: XSRLConfig, spec: Spec) -> Callable[[Carry], tuple[Carr
         key, k = jax.random.split(carry.key)
         st, elogs = epoch_end(nets, cfg, carry.xsrl, k)
         if "explore/xy" in logs:  # [steps, B, 2] -> a visit count map, the only thing that leaves the device
-            elogs["visits"] = visit_map(logs.pop("explore/xy"), env.env.visit_extent, cfg.visit_cell)
+            elogs["visits"] = visit_map(logs.pop("explore/xy"), env.offers.exploration.extent, cfg.visit_cell)
         return carry.replace(xsrl=st, key=key), {"steps": logs, "epoch": elogs}
 
     return epoch
