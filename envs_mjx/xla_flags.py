@@ -6,7 +6,9 @@
   compile"). The autotuner also picks some fusions' emitters by timing them on the card, so two processes could compile
   different code: off, a resumed GPU run compiles what the killed one did. CPU backends ignore the flag.
 
-A flag already named in ``XLA_FLAGS`` is left as the user gave it; ``XSRL_KEEP_XLA_FLAGS=1`` leaves ``XLA_FLAGS``
+Nothing is set on import: the CLIs (``xsrl_jax.train``, ``rae``, ``transfer``, ``evaluate``, ``envs_mjx.demo`` and the
+benchmark scripts) call :func:`apply` first thing; a library user calls it before using JAX. A flag already named in
+``XLA_FLAGS`` is left as the user gave it; ``XSRL_KEEP_XLA_FLAGS=1`` leaves ``XLA_FLAGS``
 untouched altogether (to measure the defaults against XLA's own).
 """
 

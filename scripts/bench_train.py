@@ -81,6 +81,9 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
 
 
 def main() -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="*", default=envs_mjx.names(), choices=envs_mjx.names())
     p.add_argument("--batch", nargs="*", type=int, default=[32])

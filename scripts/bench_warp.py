@@ -95,6 +95,9 @@ def bench_warp(env, qpos: jax.Array, size: int, repeats: int) -> float:
 
 
 def main() -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="*", default=["cheetah", "pendulum"], choices=["cheetah", "pendulum"])
     p.add_argument("--batch", nargs="*", type=int, default=[32, 1024, 4096, 8192])

@@ -109,6 +109,9 @@ def ceilings(n: int = 8192) -> dict:
 
 
 def main() -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="*", default=envs_mjx.names(), choices=envs_mjx.names())
     p.add_argument("--batch", type=int, default=32)

@@ -52,6 +52,9 @@ def probe(name: str, batch: int, parts: list[str], out: list[dict], write) -> No
 
 
 def main() -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="*", default=["maze"], choices=envs_mjx.names())
     p.add_argument("--batch", type=int, default=32)

@@ -226,11 +226,11 @@ def test_cheetah_lands_on_its_feet(c):
     assert float(s.reward) > 0  # alive
 
 
-REFERENCE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "spec", "reference")
+REFERENCE = os.path.join(os.path.dirname(__file__), "data", "reference")
 
 
 def test_initial_frame_is_close_to_the_original(c):
-    """Our first observation against the original PyBullet frame (shared/spec/reference, 64x64 upscaled 4x)."""
+    """Our first observation against the original PyBullet frame (tests/data/reference, 64x64 upscaled 4x)."""
     import imageio.v2 as imageio
 
     ref = imageio.imread(os.path.join(REFERENCE, f"{c.name}_init.png"))[::4, ::4, :3].astype(np.float64)

@@ -16,7 +16,7 @@ import envs_mjx
 from envs_mjx import maze as mz
 from xsrl_jax import evaluate, xsrl
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "spec" / "reference"
+REFERENCE = Path(__file__).resolve().parent / "data" / "reference"
 HEADINGS = {"east": 0.0, "north": math.pi / 2, "south": -math.pi / 2, "west": math.pi}
 
 

@@ -21,7 +21,7 @@ import pybullet as p
 from envs_bullet import maze, vector
 from envs_bullet.maze import MazeEnv
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "spec" / "reference"
+REFERENCE = Path(__file__).resolve().parent / "data" / "reference"
 HEADINGS = {"east": 0.0, "north": math.pi / 2, "south": 3 * math.pi / 2, "west": math.pi}
 PM = maze.POS_MULTIPLIER
 

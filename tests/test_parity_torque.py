@@ -126,7 +126,7 @@ def test_cheetah_deterministic_repeat():
 
 
 # ------------------------------------------------------------------------------------------------------ images
-REFERENCE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "spec", "reference")
+REFERENCE = os.path.join(os.path.dirname(__file__), "data", "reference")
 
 
 @pytest.mark.parametrize("name", NAMES)

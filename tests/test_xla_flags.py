@@ -1,4 +1,5 @@
-"""The project's XLA_FLAGS defaults (envs_mjx/xla_flags.py): added once, never over a user's value, set on import."""
+"""The project's XLA_FLAGS defaults (envs_mjx/xla_flags.py): added once, never over a user's value, set by the CLIs
+(not on import)."""
 
 import os
 import subprocess
@@ -29,9 +30,26 @@ def test_apply_respects_opt_out():
     assert env["XLA_FLAGS"] == f"{FLAG}=false"
 
 
-def test_import_sets_the_flag_before_the_backend_starts():
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "XSRL_KEEP_XLA_FLAGS")}
-    code = ("import envs_mjx, os, jax; print(os.environ['XLA_FLAGS']); "
-            "print(float(jax.jit(lambda x: x + 1)(1.0)))")  # the backend accepts the flag
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert out.strip().split("\n")[-2:] == [f"{FLAG}=false", "2.0"]  # (MJX may print 'Failed to import warp' first)
+def _clean_env() -> dict:
+    return {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "XSRL_KEEP_XLA_FLAGS")}
+
+
+def test_importing_the_envs_changes_nothing_and_prints_nothing():
+    code = "import os, envs_mjx, xsrl_jax.train; print(os.environ.get('XLA_FLAGS', '<unset>'))"
+    p = subprocess.run([sys.executable, "-c", code], env=_clean_env(), capture_output=True, text=True, check=True)
+    assert p.stdout == "<unset>\n"  # no flag set, and no "Failed to import warp" from MJX's optional backend
+    assert "warp" not in p.stderr
+
+
+def test_the_trainer_cli_sets_the_flag_before_the_backend_starts():
+    code = ("import os, sys\n"
+            "from jax._src import xla_bridge\n"
+            "from xsrl_jax import train\n"
+            "assert not xla_bridge.backends_are_initialized()  # importing the trainer starts no backend\n"
+            "sys.argv = ['train', '--help']\n"
+            "try:\n    train.main()\nexcept SystemExit:\n    pass\n"
+            "import jax\n"
+            "print(os.environ['XLA_FLAGS']); print(float(jax.jit(lambda x: x + 1)(1.0)))\n")
+    out = subprocess.run([sys.executable, "-c", code], env=_clean_env(), capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip().split("\n")[-2:] == [f"{FLAG}=false", "2.0"]  # set, and the backend accepts it

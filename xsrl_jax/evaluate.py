@@ -156,6 +156,9 @@ def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv))
     unknown = sorted(set(args) - {"run_dir", "epoch"})
     if unknown or "run_dir" not in args:

@@ -632,6 +632,9 @@ def _register_resolvers() -> None:
 
 
 def main() -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     import hydra
     from omegaconf import OmegaConf
 
