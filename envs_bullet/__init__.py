@@ -2,7 +2,10 @@
 
 The TurtleBot maze (``envs_bullet.maze``), the pendulum and cheetah on PyBullet built from the MJCF files of
 ``envs_mjx/assets`` (``envs_bullet.torque``) and the vectorised stepping (``envs_bullet.vector``) land with the
-parity issues; nothing on the training path imports this package.
+parity issues; the training path imports it only for ``env=maze_bullet``.
+
+``envs_bullet.adapter``: the PyBullet maze behind the contract the trainer asks of an env (``HostEnv``, with the
+JAX maze's ``Offers``), for ``xsrl_jax.train env=maze_bullet``.
 
 ``envs_bullet.torque``: ``TorqueBulletEnv(name, mode)``, the original pendulum swing-up and half-cheetah on
 PyBullet (numpy in and out, the MJX env's observation contract, ``get_state``/``set_state`` in MuJoCo's

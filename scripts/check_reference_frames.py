@@ -1,6 +1,8 @@
 """The MJCF models and cameras against the original frames, through PyBullet, and our renderer against PyBullet.
 
-    python scripts/check_reference_frames.py --reference ../shared/spec/reference [--json out.json]
+    python scripts/check_reference_frames.py [--reference DIR] [--json out.json]
+
+``--reference``: the directory of the original frames, by default the copies shipped in ``tests/data/reference``.
 
 For each env at its srl initial state: (1) loads ``envs_mjx/assets/NAME.xml`` into PyBullet (the original's engine),
 puts the original's camera on it, renders with TinyRenderer at 96x96 and resizes with cv2.INTER_CUBIC as the original
@@ -61,11 +63,12 @@ def pybullet_frame(name: str, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--reference", default=os.path.join("..", "shared", "spec", "reference"))
+    ap.add_argument("--reference", default=os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                                        "tests", "data", "reference"))
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     report = {}
-    for name in envs_mjx.names():
+    for name in TARGET:  # the envs with a PyBullet model (the maze's twin check is scripts/parity_maze.py)
         env = envs_mjx.make(name)
         state = jax.jit(env.reset)(jax.random.PRNGKey(0))
         # PyBullet's joint order = MJCF order; the cheetah's three root joints are at their zero

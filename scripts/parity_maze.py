@@ -1,7 +1,10 @@
 """Parity of the maze's JAX twin (envs_mjx/maze.py) against the PyBullet original (envs_bullet/maze.py).
 
-    python scripts/parity_maze.py --episodes 4 --steps 100 [--distractor] --json docs/parity/maze.json \
-        --figure docs/parity/maze_frames.png
+    python scripts/parity_maze.py --episodes 4 --steps 100 [--distractor] [--out runs/parity]
+
+writes ``maze.json`` (``maze_distractor.json`` with ``--distractor``) and ``maze_frames.png`` (without) into ``--out``
+(default ``runs/parity``, outside the tracked files; ``--out docs/parity`` refreshes the committed report);
+``--json`` / ``--figure`` name other files, ``--json ''`` / ``--figure ''`` write none.
 
 Both are driven from the same start (the PyBullet env's seeded reset: fixed position, random heading) with the same
 uniformly random actions (bumps included: nothing is resampled) and, with ``--distractor``, the same wall colours.
@@ -123,9 +126,15 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--distractor", action="store_true")
-    p.add_argument("--json", default=None)
-    p.add_argument("--figure", default=None, help="PNG: PyBullet | JAX twin | 4x difference, a row per shown step")
+    p.add_argument("--out", default=os.path.join("runs", "parity"), help="directory of the report (created)")
+    p.add_argument("--json", default=None, help="report JSON (default: OUT/maze[_distractor].json; '' for none)")
+    p.add_argument("--figure", default=None, help="PNG: PyBullet | JAX twin | 4x difference, a row per shown step "
+                                                 "(default: OUT/maze_frames.png without --distractor; '' for none)")
     args = p.parse_args(argv)
+    if args.json is None:
+        args.json = os.path.join(args.out, "maze_distractor.json" if args.distractor else "maze.json")
+    if args.figure is None and not args.distractor:
+        args.figure = os.path.join(args.out, "maze_frames.png")
     out = run(args.episodes, args.steps, args.distractor, args.seed, frames_at=(0, 1, 5, 20, 50, 100))
     meta = {"command": "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]) if argv is None else
             "parity_maze.run", "python": platform.python_version(), "jax": jax.__version__,
@@ -137,6 +146,7 @@ def main(argv=None) -> int:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=1)
     if args.figure:
+        os.makedirs(os.path.dirname(os.path.abspath(args.figure)), exist_ok=True)
         save_figure(out["frames"], args.figure)
     return 0
 

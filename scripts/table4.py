@@ -130,7 +130,8 @@ def markdown(tab: dict, srl: list[dict]) -> str:
             b.append(f"{c['iqm']:.3f} [{c['iqm_ci'][0]:.3f}, {c['iqm_ci'][1]:.3f}]" if c else "-")
         lines.append(f"| {lab} | " + " | ".join(a + b) + " |")
     lines.append("")
-    lines.append("constants (lo, hi): " + ", ".join(f"{e} {(env_score(e).low, env_score(e).high)}" for e in envs if e in envs_mjx.names()))
+    lines.append("constants (lo, hi): " + ", ".join(f"{e} {(env_score(e).low, env_score(e).high)}" for e in envs
+                                                   if e in envs_mjx.names()))
     if srl:
         lines += ["", "## Figure 4: test-set prediction error at the end of SRL training (per-image SSE / n_stack)", "",
                   "| env | method | mean ± std (n) |", "|---|---|---|"]

@@ -237,3 +237,134 @@ def test_initial_frame_is_close_to_the_original(c):
     ours = np.asarray(c.reset(jax.random.PRNGKey(0)).obs["pixels"][6:9]).transpose(1, 2, 0).astype(np.float64)
     psnr = 10 * np.log10(255.0**2 / np.mean((ours - ref) ** 2))
     assert psnr > 25.0, psnr  # 27-28 dB: same silhouettes and floor, flat-plus-Lambert shading
+
+
+# ----------------------------------------------------------------------------- the contract, over every env
+ALL = envs_mjx.names()
+
+
+@pytest.fixture(scope="module", params=ALL)
+def bare(request):
+    """Env ``name`` without rendering (frames are zeros: the contract and the declarations, not the pixels), two
+    agents with short staggered horizons; its jitted reset, step and batched bump test."""
+    name = request.param
+    vec = envs_mjx.make(name, num_envs=B, pixels=False, srl_horizon=3, srl_stagger=2)
+    bump = None if vec.offers.bump is None else jax.jit(vec.offers.bump)
+    return name, vec, jax.jit(vec.reset), jax.jit(vec.step), bump
+
+
+def test_registry_lists_every_env_and_names_them_back():
+    assert {"pendulum", "cheetah", "maze"} <= set(ALL)
+    for name in ALL:
+        env = envs_mjx.make(name, pixels=False)
+        assert envs_mjx.name_of(env) == name and envs_mjx.name_of(envs_mjx.VecEnv(env, 1)) == name
+
+
+def test_contract_observations_auto_reset_and_declared_layout(bare):
+    name, vec, reset, step, _ = bare
+    offers = vec.offers
+    s = reset(jax.random.PRNGKey(0))
+    sizes = vec.observation_size
+    assert set(s.obs) == set(sizes), (name, sorted(s.obs), sorted(sizes))
+    for k, shape in sizes.items():
+        assert s.obs[k].shape == (B,) + tuple(shape), (name, k)
+    assert sizes["ground_truth"] == (len(offers.ground_truth),)  # the declared layout names every component
+    assert ("position" in sizes) == bool(offers.position)
+    if offers.position:
+        assert sizes["position"] == (len(offers.position),)
+    zeros = jnp.zeros((B, vec.action_size))
+    dones = []
+    for _ in range(3):
+        s = step(s, zeros)
+        dones.append(np.asarray(s.done).tolist())
+    assert dones == [[0, 0], [0, 0], [1, 0]]  # horizons 3 and 5: agent 0 was reset inside the step
+    assert int(s.info["last"]["steps"][0]) == 3 and int(s.info["steps"][0]) == 0
+    assert float(s.info["last_obs"]["time"][0, 0]) == 3.0 and float(s.obs["time"][0, 0]) == 0.0
+
+
+def test_declared_score_and_test_set(bare):
+    name, vec, *_ = bare
+    offers = vec.offers
+    sc = offers.score
+    assert sc.name and sc.low < sc.high
+    assert sc.normalise(sc.low) == 0.0 and sc.normalise(sc.high) == 1.0
+    assert envs_mjx.offers(name).score == sc  # the registry's answer is the env's
+    ts = offers.testset
+    assert ts is not None and ts.mode in envs_mjx.base.MODES and ts.decisions > 0
+    env = envs_mjx.make(name, mode=ts.mode, pixels=False)
+    gt = np.asarray(jax.jit(env.reset)(jax.random.PRNGKey(0)).obs["ground_truth"])
+    for t in (0, 1, 7):
+        a = np.asarray(env.offers.testset.controller(gt, t))
+        assert a.shape == (env.action_size,) and a.dtype == np.float32
+        envs_mjx.base.check_range(a)
+    rs = offers.random_starts
+    assert rs is None or (rs.mode in envs_mjx.base.MODES and all(isinstance(k, str) for k, _ in rs.options))
+    if rs is not None:
+        envs_mjx.make(name, mode=rs.mode, pixels=False, **dict(rs.options))  # the options are valid ones
+
+
+def test_declared_bump_test_agrees_with_the_step(bare):
+    name, vec, reset, step, bump = bare
+    if bump is None:  # an env without walls declares none and has no 'bumped' counter
+        assert "bumped" not in reset(jax.random.PRNGKey(0)).info
+        return
+    s = reset(jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(1)
+    seen = set()
+    for t in range(12):
+        a = jax.random.uniform(jax.random.fold_in(key, t), (B, vec.action_size), minval=-1, maxval=1)
+        predicted = np.asarray(bump(s, a))
+        assert predicted.shape == (B,)
+        s2 = step(s, a)
+        np.testing.assert_array_equal(predicted, np.asarray(s2.info["bumped"]) > 0)  # reverted exactly when declared
+        xy_before = np.asarray(s.obs["ground_truth"])[:, :2]
+        moved = np.any(np.asarray(s2.info["last_obs"]["ground_truth"])[:, :2] != xy_before, 1)
+        fresh = np.asarray(s2.done) > 0
+        assert not np.any(predicted & moved & ~fresh)
+        seen |= set(predicted.tolist())
+        s = s2
+    assert seen == {False, True}, seen  # both cases were exercised from the start by the corridor's walls
+
+
+def test_declared_exploration_map(bare):
+    name, vec, reset, step, _ = bare
+    ex = vec.offers.exploration
+    if ex is None:
+        return
+    (x0, x1), (y0, y1) = ex.extent
+    assert x0 < x1 and y0 < y1 and ex.walls
+    for (xa, ya), (xb, yb) in ex.walls:  # every wall segment lies on the map
+        assert all(x0 <= x <= x1 for x in (xa, xb)) and all(y0 <= y <= y1 for y in (ya, yb))
+    s = step(reset(jax.random.PRNGKey(0)), jnp.zeros((B, vec.action_size)))
+    stats = jax.jit(ex.stats)(s)
+    assert stats["xy"].shape == (B, 2) and stats["end_reached"].shape == (B,)
+    np.testing.assert_array_equal(np.asarray(stats["xy"]), np.asarray(s.info["last_obs"]["ground_truth"])[:, :2])
+
+
+def test_pendulum_test_set_controller_reads_the_model():
+    """The swing-up controller's pole constants come from the MJCF model, as the file gives them."""
+    import mujoco
+
+    from envs_mjx.pendulum import swingup_controller
+
+    mj = envs_mjx.make("pendulum", pixels=False).mj_model
+    ctl = swingup_controller(mj)
+    gt = np.array([0.1, 0.2, 0.99, 0.141, 2.04], np.float32)  # near the top: the push is not saturated
+    m, inertia, lc, g = 5.018592, 0.2665395 + 5.018592 * 0.3**2, 0.3, 9.8  # pendulum.xml, pole
+    energy = 0.5 * inertia * gt[4] ** 2 + m * g * lc * (gt[2] - 1.0)
+    want = -np.sign(gt[4] * gt[2]) * min(1.0, abs(2.0 - energy)) * np.sign(2.0 - energy) - 0.3 * gt[0] - 0.03 * gt[1]
+    np.testing.assert_array_equal(ctl(gt, 3), np.clip(np.array([want], np.float32), -1, 1))
+    heavier = mujoco.MjModel.from_xml_path(envs_mjx.base.asset_path("pendulum.xml"))
+    heavier.body_mass[2] *= 3
+    assert not np.array_equal(swingup_controller(heavier)(gt, 3), ctl(gt, 3))
+
+
+def test_demo_writes_a_gif_and_the_initial_frame(tmp_path):
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "envs_mjx.demo", "--out", str(tmp_path), "--steps", "2",
+                        "--num-envs", "1", "--envs", "maze"], capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert (tmp_path / "maze.gif").stat().st_size > 1000 and (tmp_path / "maze_init.png").stat().st_size > 100
+    assert "wrote" in p.stdout and "warp" not in p.stdout

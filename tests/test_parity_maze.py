@@ -21,3 +21,17 @@ def test_maze_twins_agree(distractor):
     assert s["bump_agreement"] == 1.0 and s["bumps"] > 0  # random actions do bump, identically
     assert s["wall_iou_mean"] >= 0.99 and s["wall_iou_min"] >= 0.95
     assert s["psnr_min_db"] > 35
+
+
+def test_the_report_goes_to_an_output_directory_outside_the_tracked_files(tmp_path):
+    """Run as documented (no output arguments) from another directory: the report lands in runs/parity there."""
+    import os
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    p = subprocess.run([sys.executable, str(root / "scripts" / "parity_maze.py"), "--episodes", "1", "--steps", "2"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = tmp_path / "runs" / "parity"
+    assert sorted(os.listdir(out)) == ["maze.json", "maze_frames.png"]
