@@ -7,7 +7,7 @@ pure, jittable and vmappable. One ``step`` is one decision of the original code 
 ``obs['pixels']: uint8[9, 64, 64]``. At reset the reset frame is repeated three times.
 
 ``state.obs`` is a dict: ``pixels``, ``ground_truth``, ``time`` (decisions taken in this episode) and, where the env
-has one, ``position``. ``state.info`` holds the counters (``steps``, ``horizon``, ``score``, ``nan_resets``, ...),
+has one, ``position``. ``state.info`` (an :class:`EnvInfo`) holds the counters (``steps``, ``horizon``, ``score``, ``nan_resets``, ...),
 the agent's key and ``last_obs``: the observation the step produced before an automatic reset replaced it (equal to
 ``obs`` on every other step), which is what a learner must use as o_{t+1} when ``done``, and ``last``: the
 episode counters before that reset (the finished episode's length, score and return when ``done``).
@@ -27,7 +27,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable, ClassVar, TypedDict
 
 import jax
 import jax.numpy as jnp
@@ -95,6 +95,29 @@ def check_range(action: np.ndarray) -> None:
     if not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0):
         bad = a[~np.isfinite(a) | (np.abs(a) > 1.0)]
         raise ValueError(f"actions must lie in [-1, 1]; got values {bad.ravel()[:8].tolist()}")
+
+
+# ------------------------------------------------------------------------------------------------ state.info
+class EpisodeCounters(TypedDict):
+    steps: jax.Array  # int32: decisions of the episode
+    score: jax.Array  # float32: as the original scores the task (the return, or the cheetah's progress)
+    episode_return: jax.Array  # float32
+
+
+class EnvInfo(TypedDict):
+    """``state.info`` of every env (a dict, typed: it is part of every saved training carry, whose checkpoints name
+    their leaves by these keys)."""
+
+    rng: jax.Array  # the agent's key, for its automatic resets
+    steps: jax.Array  # int32: decisions in the current episode
+    horizon: jax.Array  # int32: the episode's time limit
+    score: jax.Array  # float32: accumulated as the original scores the task
+    episode_return: jax.Array  # float32
+    truncation: jax.Array  # float32: 1 when done came from the time limit
+    nan: jax.Array  # float32: 1 when the state went NaN at this step (and was reset)
+    nan_resets: jax.Array  # int32: NaN states reset so far
+    last_obs: dict[str, jax.Array]  # the observation this step produced, before an automatic reset
+    last: EpisodeCounters  # ditto, the counters (the finished episode's on ``done``)
 
 
 # ------------------------------------------------------------------------------------------- what an env offers
@@ -294,18 +317,9 @@ class PixelEnv(Env):
         pixels = self._stack(jnp.broadcast_to(frame, (self.config.n_stack,) + frame.shape))
         obs = self._obs(data, pixels, jnp.int32(0))
         zero = jnp.zeros((), jnp.float32)
-        info = {
-            "rng": key,
-            "steps": jnp.int32(0),  # decisions in the current episode
-            "horizon": horizon,
-            "score": zero,  # accumulated as the original scores the task (return, or progress for the cheetah)
-            "episode_return": zero,
-            "truncation": zero,  # 1 when done came from the time limit
-            "nan": zero,  # 1 when the state went NaN at this step (and was reset)
-            "nan_resets": nan_resets,  # NaN states reset so far
-            "last_obs": obs,  # the observation this step produced, before an automatic reset
-            "last": {"steps": jnp.int32(0), "score": zero, "episode_return": zero},  # ditto, the counters
-        }
+        info = EnvInfo(rng=key, steps=jnp.int32(0), horizon=horizon, score=zero, episode_return=zero, truncation=zero,
+                       nan=zero, nan_resets=nan_resets, last_obs=obs,
+                       last=EpisodeCounters(steps=jnp.int32(0), score=zero, episode_return=zero))
         return State(pipeline_state=data, obs=obs, reward=zero, done=zero, metrics={}, info=info)
 
     episode_end_keys: ClassVar[tuple[str, ...]] = ("last_obs", "last", "truncation", "nan")

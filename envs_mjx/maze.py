@@ -29,8 +29,8 @@ from brax.envs.base import State
 from flax import struct
 
 from envs_mjx import render as rnd
-from envs_mjx.base import (EnvConfig, Exploration, Offers, PixelEnv, RandomStarts, Score, ScriptedTestset,
-                           asset_path, resize_planes)
+from envs_mjx.base import (EnvConfig, EnvInfo, EpisodeCounters, Exploration, Offers, PixelEnv, RandomStarts, Score,
+                           ScriptedTestset, asset_path, resize_planes)
 
 UNIT = 1.50
 WALL_LIMIT = 0.45  # collision margin 0.25 + robot diameter / 2 (spec 1.2)
@@ -99,6 +99,13 @@ class MazeConfig(EnvConfig):
     @property
     def random_start(self) -> bool:
         return self.start == "random" or (self.start == "auto" and self.mode == "task")
+
+
+class MazeInfo(EnvInfo):
+    """The maze's ``state.info``: the env's counters and two of its own."""
+
+    bumped: jax.Array  # float32: 1 when this step's move was reverted (spec 1.2)
+    end_reached: jax.Array  # float32: 1 when the robot is past the end line (spec 1.8)
 
 
 @struct.dataclass
@@ -227,12 +234,10 @@ class Maze(PixelEnv):
         """A fresh episode state at ``ps`` (e.g. a chosen position and heading, for parity checks)."""
         obs = self.maze_obs(ps, self.render(ps), jnp.int32(0))
         zero = jnp.zeros((), jnp.float32)
-        info = {
-            "rng": key, "steps": jnp.int32(0), "horizon": horizon, "score": zero, "episode_return": zero,
-            "truncation": zero, "nan": zero, "nan_resets": nan_resets, "bumped": zero,
-            "end_reached": end_reached(ps.pos[0], ps.pos[1]).astype(jnp.float32),
-            "last_obs": obs, "last": {"steps": jnp.int32(0), "score": zero, "episode_return": zero},
-        }
+        info = MazeInfo(rng=key, steps=jnp.int32(0), horizon=horizon, score=zero, episode_return=zero,
+                        truncation=zero, nan=zero, nan_resets=nan_resets, bumped=zero,
+                        end_reached=end_reached(ps.pos[0], ps.pos[1]).astype(jnp.float32), last_obs=obs,
+                        last=EpisodeCounters(steps=jnp.int32(0), score=zero, episode_return=zero))
         return State(pipeline_state=ps, obs=obs, reward=zero, done=zero, metrics={}, info=info)
 
     def fresh_state(self, key, init_key, horizon, nan_resets, wall_rgb=None) -> State:

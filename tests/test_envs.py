@@ -278,6 +278,8 @@ def test_contract_observations_auto_reset_and_declared_layout(bare):
         s = step(s, zeros)
         dones.append(np.asarray(s.done).tolist())
     assert dones == [[0, 0], [0, 0], [1, 0]]  # horizons 3 and 5: agent 0 was reset inside the step
+    assert set(envs_mjx.base.EnvInfo.__required_keys__) <= set(s.info)  # the typed info, after resets too
+    assert set(s.info["last"]) == set(envs_mjx.base.EpisodeCounters.__required_keys__)
     assert int(s.info["last"]["steps"][0]) == 3 and int(s.info["steps"][0]) == 0
     assert float(s.info["last_obs"]["time"][0, 0]) == 3.0 and float(s.obs["time"][0, 0]) == 0.0
 
