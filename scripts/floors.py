@@ -78,7 +78,7 @@ def counts(name: str, batch: int) -> dict:
         env = venv.env
 
         def physics(state):
-            d = jax.vmap(lambda dd: env._physics_step(dd, jnp.zeros(env.action_size)))(state.pipeline_state)
+            d = jax.vmap(lambda dd: env.physics_step(dd, jnp.zeros(env.action_size)))(state.pipeline_state)
             return d.qpos
 
         out["physics_step_x1"] = xla_cost(physics, carry.env_state)  # one of the action_repeat physics steps
@@ -111,6 +111,9 @@ def ceilings(n: int = 8192) -> dict:
 
 
 def main() -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="*", default=envs_mjx.names(), choices=envs_mjx.names())
     p.add_argument("--batch", type=int, default=32)

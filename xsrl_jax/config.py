@@ -36,8 +36,8 @@ class XSRLConfig:
     reset_margin: float = 0.05
     reset_patience: int = 2
     keep_first_after: int = 5
-    max_resample: int = 500  # maze: colliding actions are re-drawn up to this many times (spec 3.1)
-    visit_cell: float = 0.1  # maze: cell size (m) of the per-epoch map of visited positions
+    max_resample: int = 500  # envs with a bump test: colliding actions are re-drawn up to this many times (spec 3.1)
+    visit_cell: float = 0.1  # envs with an exploration map: its cell size (m), one map per epoch
     init: str = "torch"
     impl: str = "auto"
 

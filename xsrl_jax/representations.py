@@ -71,7 +71,7 @@ def _obs_key_repr(name: str, key: str, env) -> Representation:
     if key not in sizes:
         have = sorted(k for k in sizes if k not in ("pixels",))
         raise ReprError(f"representation {name!r} needs the env observation {key!r}, which env "
-                        f"{type(env).__name__.lower()} does not have (it has {have})")
+                        f"{envs_mjx.name_of(env)} does not have (it has {have})")
     dim = int(np.prod(sizes[key]))
     empty = jnp.zeros((0,), jnp.float32)
 

@@ -79,10 +79,7 @@ def restore(run_dir: str, target, epoch: int | None = None, what: str = "XSRL", 
 
 def env_name_of(env) -> str:
     """The registry name of a JAX env instance."""
-    for name in envs_mjx.names():
-        if type(env).__name__.lower() == name:
-            return name
-    return type(env).__name__.lower()
+    return envs_mjx.name_of(env)
 
 
 def check_env(run_cfg: dict, run_dir: str, env, what: str) -> None:
@@ -117,14 +114,14 @@ def env_names() -> list[str]:
 
 
 def make_env(env_cfg: dict, num_envs: int, seed: int = 0):
-    """A ``VecEnv`` of a JAX env, or a :class:`xsrl_jax.host.HostEnv` (``maze_bullet``; agent i seeded
+    """A ``VecEnv`` of a JAX env, or a :class:`xsrl_jax.host.HostEnv` (PyBullet; agent i seeded
     ``seed + i + 1`` as the original)."""
     name = env_cfg["name"]
     if name not in env_names():
         raise ValueError(f"unknown env {name!r}; valid names: {env_names()}")
     options = dict(env_cfg.get("options") or {})
     if name in host.HOST_ENVS:
-        return host.HostEnv(num_envs, seed, options)
+        return host.make(name, num_envs, seed, options)
     return envs_mjx.make(name, mode="srl", num_envs=num_envs, check_actions=False, **options)
 
 

@@ -133,7 +133,7 @@ class XSRLAlgorithm(runner.Algorithm):
             error = progs.error
         testset = evaluate.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
         self._error = evaluate.bind_testset(error, testset)
-        self.end_detection = None  # maze: when an agent first crossed the end-of-maze line (Figure 6)
+        self.end_detection = None  # envs with an exploration map: when an agent first crossed its end line (Figure 6)
 
     def _device_programs(self, progs: Programs) -> None:
         """A JAX env's init and epoch; with several devices the carry is split over them (agents) and the epoch
@@ -168,8 +168,8 @@ class XSRLAlgorithm(runner.Algorithm):
         self.end_detection = meta.get("end_detection")
         if self.on_host:
             if "env_state" not in meta:
-                raise CheckpointError(f"checkpoint in {self.cfg['run_dir']} has no PyBullet env state: cannot "
-                                      f"resume maze_bullet")
+                raise CheckpointError(f"checkpoint in {self.cfg['run_dir']} has no host env state: cannot "
+                                      f"resume {self.cfg['env']['name']}")
             obs = self.venv.vec.set_state(meta["env_state"])
             if not np.array_equal(obs["pixels"], np.asarray(carry.env_state)):
                 raise CheckpointError(f"the PyBullet env state saved in {self.cfg['run_dir']} does not reproduce "
@@ -180,7 +180,7 @@ class XSRLAlgorithm(runner.Algorithm):
         if "explore/end_reached" in logs["steps"]:
             self.end_detection = _explore(run.logger, run.path, logs, epoch, step, self.steps_per_epoch, xcfg,
                                           self.end_detection, int(cfg.get("visit_every", 1)),
-                                          self.venv.env.visit_extent)
+                                          self.venv.offers.exploration)
             scalars_end = {"explore/end_reached": float(self.end_detection is not None)}
             if self.end_detection is not None:
                 scalars_end["explore/end_steps"] = float(self.end_detection["gradients"])
@@ -204,12 +204,12 @@ class XSRLAlgorithm(runner.Algorithm):
         return None
 
     def summary(self) -> dict:
-        return {"end_detection": self.end_detection} if hasattr(self.venv.env, "explore_stats") else {}
+        return {"end_detection": self.end_detection} if self.venv.offers.exploration is not None else {}
 
 
 def _explore(logger: RunLogger, run_dir: str, logs: dict, epoch: int, step: int, steps_per_epoch: int,
-             xcfg: xsrl.XSRLConfig, end_detection: dict | None, visit_every: int, extent) -> dict | None:
-    """The maze's exploration record: the first training step at which any agent crossed the end-of-maze line
+             xcfg: xsrl.XSRLConfig, end_detection: dict | None, visit_every: int, exploration) -> dict | None:
+    """The exploration record: the first training step at which any agent crossed the env's end line
     (spec 1.8, ``end_detection.json`` as the original's endDetection.json) and the map of visited positions."""
     reached = np.asarray(logs["steps"]["explore/end_reached"])
     if end_detection is None and reached.any():
@@ -222,12 +222,13 @@ def _explore(logger: RunLogger, run_dir: str, logs: dict, epoch: int, step: int,
         visits = np.asarray(logs["epoch"]["visits"])
         os.makedirs(os.path.join(run_dir, "visits"), exist_ok=True)
         np.save(os.path.join(run_dir, "visits", f"visits_E{epoch:06d}.npy"), visits)
-        logger.image(step, "explore/visits", visit_image(visits, extent))
+        logger.image(step, "explore/visits", visit_image(visits, exploration))
     return end_detection
 
 
-def visit_image(visits: np.ndarray, extent, scale: int = 4) -> np.ndarray:
-    """A visit-count map (row = y) as an RGB image with y up, log colour scale, maze walls drawn in black."""
+def visit_image(visits: np.ndarray, exploration, scale: int = 4) -> np.ndarray:
+    """A visit-count map (row = y) as an RGB image with y up, log colour scale, the env's walls
+    (``exploration``: its declared ``envs_mjx.base.Exploration``) drawn in black."""
     from matplotlib import colormaps
 
     v = np.log1p(visits.astype(np.float64))
@@ -235,15 +236,12 @@ def visit_image(visits: np.ndarray, extent, scale: int = 4) -> np.ndarray:
     img = (colormaps["viridis"](v)[..., :3] * 255).astype(np.uint8)
     img[visits == 0] = 255
     img = img[::-1].repeat(scale, 0).repeat(scale, 1)  # y up
-    (x0, x1), (y0, y1) = extent
+    (x0, x1), (y0, y1) = exploration.extent
     h, w = img.shape[:2]
-    from envs_mjx.maze import UNIT
 
     def px(x, y):
         return int(round((x - x0) / (x1 - x0) * (w - 1))), int(round((y1 - y) / (y1 - y0) * (h - 1)))
-    for (xa, ya), (xb, yb) in [((0, 0), (6, 0)), ((0, 4.5), (6, 4.5)), ((0, 0), (0, 4.5)), ((UNIT, UNIT), (6, UNIT)),
-                               ((UNIT, 2 * UNIT), (6, 2 * UNIT)), ((UNIT, UNIT), (UNIT, 2 * UNIT)), ((6, 0), (6, UNIT)),
-                               ((6, 2 * UNIT), (6, 4.5))]:
+    for (xa, ya), (xb, yb) in exploration.walls:
         (ca, ra), (cb, rb) = px(xa, ya), px(xb, yb)
         img[min(ra, rb):max(ra, rb) + 1, min(ca, cb):max(ca, cb) + 1] = 0
     return img
@@ -314,6 +312,9 @@ def _rollout_frames(env, xcfg, spec, steps):
 
 
 def main() -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     import hydra
     from omegaconf import OmegaConf
 

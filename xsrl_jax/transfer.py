@@ -24,21 +24,22 @@ from xsrl_jax import config, runner, runs, sac
 from xsrl_jax.logging import RunLogger
 from xsrl_jax.representations import PIXEL_REPRS, REPRS, Representation, ReprEnv, ReprError, make_repr, make_task_env
 
-# spec 6.7: y_norm = (y - lo) / (hi - lo), the open-loop and ground-truth averages of the original (rl/plot.py)
-SCORE_RANGE = {"cheetah": (7.6, 2646.0), "pendulum": (-312.0, 894.0), "maze": (0.0, 1.0)}
-# what the score is (spec 6.6)
-SCORE_NAME = {"cheetah": "accumulated progress", "pendulum": "return", "maze": "success within the horizon"}
 LABELS = {"xsrl": "XSRL", "xsrl_maxent": "XSRL-MaxEnt", "xsrl_random": "XSRL-random", "rae": "RAE",
           "rae_explor": "RAE-explor", "random_network": "random network", "ground_truth": "ground truth",
           "position": "position", "open_loop": "open-loop"}
 
 
+def env_score(env_name: str) -> envs_mjx.base.Score:
+    """What the env's score is (spec 6.6) and its normalisation constants (spec 6.7), as the env declares them."""
+    if env_name not in envs_mjx.names():
+        raise ValueError(f"no normalisation constants for env {env_name!r}; known: {envs_mjx.names()}")
+    return envs_mjx.offers(env_name).score
+
+
 def normalise_score(env_name: str, score):
-    """spec 6.7: (score - lo) / (hi - lo) with the original's constants."""
-    if env_name not in SCORE_RANGE:
-        raise ValueError(f"no normalisation constants for env {env_name!r}; known: {sorted(SCORE_RANGE)}")
-    lo, hi = SCORE_RANGE[env_name]
-    return (np.asarray(score, np.float64) - lo) / (hi - lo)
+    """spec 6.7: (score - lo) / (hi - lo) with the original's constants (the open-loop and ground-truth averages of
+    the original's rl/plot.py)."""
+    return env_score(env_name).normalise(score)
 
 
 def label(rep: Representation) -> str:
@@ -108,7 +109,7 @@ def run(cfg: dict) -> dict:
                                           "env": env_name, "repr": rep.name})
         result = {
             "env": env_name, "repr": rep.name, "label": label(rep), "seed": seed, "repr_meta": rep.meta,
-            "score_name": SCORE_NAME.get(env_name, "score"), "final_episodes": n_final,
+            "score_name": env_score(env_name).name, "final_episodes": n_final,
             "final_score": score, "final_score_std": float(final["std"]),
             "final_score_normalised": float(normalise_score(env_name, score)),
             "final_return": float(final["reward"]), "final_scores": final["score"],
@@ -132,6 +133,9 @@ def register_resolvers() -> None:
 
 
 def main() -> None:
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
     import hydra
     from omegaconf import OmegaConf
 
