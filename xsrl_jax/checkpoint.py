@@ -254,7 +254,15 @@ class Checkpointer:
 
     # -- save
     def save(self, step: int, state, meta: dict | None = None) -> None:
-        """Write ``state`` and ``meta`` as checkpoint ``step`` (an existing one with that step is replaced)."""
+        """Write ``state`` and ``meta`` as checkpoint ``step`` (an existing one with that step is replaced).
+
+        A Ctrl-C of a CLI lets a save in progress finish (``interrupt.critical``)."""
+        from xsrl_jax.interrupt import critical  # cli: call site
+
+        with critical():
+            self._save(step, state, meta)
+
+    def _save(self, step: int, state, meta: dict | None = None) -> None:
         if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
             raise CheckpointError(f"checkpoint step {step!r} in {self.directory}: step must be an int >= 0")
         step = int(step)
@@ -394,6 +402,13 @@ class Checkpointer:
         if os.path.getsize(p) != info.get("size") or _sha256(p) != info.get("sha256"):
             raise self._err(step, f"corrupt: checksum mismatch in file {_META}")
         return self._read_meta_file(step)
+
+    def verify(self, step: int | None = None) -> int:
+        """Checks every file of checkpoint ``step`` (default: latest) against its manifest without restoring it;
+        returns the step. Raises CheckpointError (missing, corrupt)."""
+        step = self._resolve_step(step)  # cli: call site (resume.check_resumable)
+        self._verify_files(step, self._load_manifest(step))
+        return step
 
     def restore(self, template, step: int | None = None) -> tuple[Any, dict]:
         """Restore checkpoint ``step`` (default: latest) into the pytree structure, shapes and dtypes of ``template``.

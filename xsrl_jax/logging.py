@@ -20,13 +20,31 @@ import math
 import os
 import time
 import uuid
+import weakref
 from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["RunLogger", "read_metrics", "Progress"]
+__all__ = ["RunLogger", "read_metrics", "Progress", "RunProgress", "started", "flush_open"]
 
 _log = _pylogging.getLogger(__name__)
+_run_log = _pylogging.getLogger("xsrl_jax.run")  # the run's log lines (the CLIs write them to <run_dir>/<program>.log)
+_STARTED: set[str] = set()  # run directories a RunLogger was opened on (the run has started)
+_OPEN: "weakref.WeakSet[RunLogger]" = weakref.WeakSet()
+
+
+def started(run_dir: str | os.PathLike) -> bool:
+    """Whether a RunLogger was opened on ``run_dir`` in this process: the run has passed its checks and started."""
+    return os.path.abspath(os.fspath(run_dir)) in _STARTED
+
+
+def flush_open() -> None:
+    """Flush every open RunLogger (before a process exits without unwinding, e.g. on Ctrl-C)."""
+    for lg in list(_OPEN):
+        try:
+            lg.flush()
+        except Exception:  # noqa: BLE001 - best effort on the way out
+            pass
 
 METRICS_FILE = "metrics.jsonl"
 TEXT_FILE = "text.jsonl"
@@ -89,6 +107,8 @@ class RunLogger:
             self._metrics.write("\n")
             self._metrics.flush()
         self._closed = False
+        _STARTED.add(self.run_dir)
+        _OPEN.add(self)
 
     # -- helpers
     def _path(self, sub: str, tag: str, step: int, ext: str) -> str:
@@ -269,3 +289,68 @@ class Progress:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def set_total(self, total: int) -> None:
+        """A new total (a horizon that moved); the bar is redrawn."""
+        if int(total) != self.total:
+            self.total = int(total)
+            self._bar.total = self.total
+            self._bar.refresh()
+
+    def set_description(self, desc: str) -> None:
+        self._bar.set_description_str(desc, refresh=True)
+
+    def status(self, word: str | None, **postfix) -> None:
+        """What the run is doing now (a word after the postfix, e.g. 'checkpoint'), drawn at once."""
+        items = {k: _fmt_postfix(v) for k, v in postfix.items()}
+        if word:
+            items["now"] = word
+        self._bar.set_postfix(items, refresh=True)
+
+
+class RunProgress:
+    """The progress of an epoch loop, in epochs, towards the nearest bound: ``max_epochs`` (or ``max_steps``), or,
+    sooner, the earliest epoch early stopping can stop at (``stopper``: ``min_epochs``, ``patience``, ``counter``),
+    recomputed after every epoch. tqdm's ETA is the time to that bound; ``status`` shows what happens between
+    epochs (video, checkpoint, summary). Every epoch also goes to the ``xsrl_jax.run`` log."""
+
+    def __init__(self, max_epochs: int, epoch: int, steps_per_epoch: int, stopper=None, bound: str = "max_epochs",
+                 disable: bool = False, desc: str = "train"):
+        self.max_epochs, self.steps_per_epoch, self.stopper, self.bound = int(max_epochs), steps_per_epoch, stopper, bound
+        self.desc, self.loss = desc, None
+        total, why = self._horizon(epoch)
+        self._bar = Progress(total=total, desc=self._desc(why), initial=epoch, disable=disable, unit="epoch")
+        self._why = why
+        _run_log.info("%s epoch %d of at most %d (%s)", "resumed at" if epoch else "started at", epoch, total, why)
+
+    def _horizon(self, epoch: int) -> tuple[int, str]:
+        s = self.stopper
+        if s is not None:
+            earliest = max(epoch, s.min_epochs) + s.patience - s.counter
+            if earliest < self.max_epochs:
+                return earliest, "early stopping, at the earliest"
+        return self.max_epochs, self.bound
+
+    def _desc(self, why: str) -> str:
+        return f"{self.desc} (epochs until {why})"
+
+    def epoch_done(self, epoch: int, loss: float, seconds: float | None = None) -> None:
+        """Epoch ``epoch`` finished with mean loss ``loss`` (the stopper already updated)."""
+        self.loss = f"{loss:.4g}"
+        total, why = self._horizon(epoch)
+        if why != self._why:
+            self._bar.set_description(self._desc(why))
+            self._why = why
+        self._bar.set_total(max(total, epoch))
+        self._bar.update(1, loss=self.loss)
+        _run_log.info("epoch %d/%d (until %s): step %d, loss %s%s", epoch, max(total, epoch), why,
+                      epoch * self.steps_per_epoch, self.loss, f", {seconds:.1f} s" if seconds is not None else "")
+
+    def status(self, word: str | None) -> None:
+        """What the run does now, e.g. 'video', 'checkpoint', 'summary' (None: nothing)."""
+        self._bar.status(word, **({"loss": self.loss} if self.loss is not None else {}))
+
+    def close(self, stopped: str | None = None) -> None:
+        self._bar.close()
+        if stopped:
+            _run_log.info("stopped: %s", stopped)

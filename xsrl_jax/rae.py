@@ -285,7 +285,7 @@ def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | N
 def run(cfg: dict) -> dict:
     """Trains an RAE from a plain config dict (the resolved Hydra config); returns the summary."""
     from xsrl_jax import evaluate
-    from xsrl_jax.logging import Progress, RunLogger
+    from xsrl_jax.logging import RunLogger, RunProgress
     from xsrl_jax.train import check_resumable, start_or_resume
 
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
@@ -302,9 +302,6 @@ def run(cfg: dict) -> dict:
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
     fingerprint = {"env": cfg["env"], "rae": cfg["rae"], "num_envs": num_envs, "seed": int(cfg["seed"])}
     resume_step = check_resumable(ckpt, cfg, fingerprint, RAEError)  # a refusal leaves the run dir as it was
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w") as f:
-        json.dump(cfg, f, indent=1, default=str)
 
     epoch_fn = jax.jit(make_epoch(venv, rcfg, n_stack, policy), donate_argnums=0)
     init = functools.partial(init_carry, venv, rcfg)
@@ -314,6 +311,9 @@ def run(cfg: dict) -> dict:
     es = cfg["early_stopping"]
     carry, _, epoch, stopper = start_or_resume(ckpt, carry, cfg, resume_step)
 
+    os.makedirs(run_dir, exist_ok=True)  # cli: moved after the restore, so that a failed resume leaves it as it was
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump(cfg, f, indent=1, default=str)
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
     testset = evaluate.load_or_make_testset(env_name, cfg.get("testset_dir", "runs/testsets"),
                                             dict(cfg["env"].get("options") or {}))
@@ -324,8 +324,10 @@ def run(cfg: dict) -> dict:
     max_epochs = int(cfg["max_epochs"])
     if max_steps:
         max_epochs = min(max_epochs, math.ceil(max_steps / steps_per_epoch))
-    progress = Progress(total=max_epochs * steps_per_epoch, initial=epoch * steps_per_epoch,
-                        disable=not cfg.get("progress", True))
+    progress = RunProgress(max_epochs, epoch, steps_per_epoch,  # cli: call site (the total, the ETA, the words)
+                           stopper if es["enabled"] else None,
+                           "max_steps" if max_steps and max_epochs < int(cfg["max_epochs"]) else "max_epochs",
+                           disable=not cfg.get("progress", True), desc="rae")
     summary: dict[str, Any] = {"run_dir": run_dir, "stopped": "max_epochs", "explor": rcfg.explor}
     try:
         while epoch < max_epochs:
@@ -353,17 +355,20 @@ def run(cfg: dict) -> dict:
                 stopper.history.append(scalars["train/loss"])
                 stop = False
             step = epoch * steps_per_epoch
+            progress.epoch_done(epoch, scalars["train/loss"], dt)  # cli: call site
             logger.scalars(step, scalars)
             if cfg.get("recon_every", 1) and epoch % int(cfg["recon_every"]) == 0:
                 logger.image(step, "reconstruction", _reconstruction(nets, carry, n_stack))
+            progress.status("checkpoint")  # cli: call site
             ckpt.save(epoch, carry, {"epoch": epoch, "fingerprint": fingerprint, "early_stopping": stopper.to_json()})
-            progress.update(steps_per_epoch, loss=f"{scalars['train/loss']:.2f}")
+            progress.status(None)  # cli: call site
             if stop:
                 summary["stopped"] = "early_stopping"
                 break
             if max_steps and step >= max_steps:
                 summary["stopped"] = "max_steps"
                 break
+        progress.status("summary")  # cli: call site
     finally:
         progress.close()
         logger.close()
@@ -374,6 +379,8 @@ def run(cfg: dict) -> dict:
         summary["test_reconstruction_error"] = float(eval_fn(carry.rae.enc, carry.rae.dec))
     with open(os.path.join(run_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
+    logging.getLogger("xsrl_jax.run").info("stopped (%s) after epoch %d: summary in %s", summary["stopped"], epoch,
+                                           os.path.join(run_dir, "summary.json"))  # cli: call site
     return summary
 
 
@@ -395,17 +402,13 @@ def register_resolvers() -> None:
 
 
 def main() -> None:
-    import hydra
-    from omegaconf import OmegaConf
+    """``python -m xsrl_jax.rae``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py."""
+    from xsrl_jax import cli_config  # cli: call site
+    from xsrl_jax.checkpoint import CheckpointError
 
     register_resolvers()
-
-    @hydra.main(config_path="conf_transfer", config_name="rae", version_base="1.3")
-    def _main(cfg) -> None:
-        summary = run(OmegaConf.to_container(cfg, resolve=True))
-        print(json.dumps({k: v for k, v in summary.items() if k != "loss_history"}, indent=1))
-
-    _main()
+    cli_config.cli("rae", "conf_transfer", "rae", run, checks=cli_config.check_rae, errors=(RAEError, CheckpointError),
+                   report=lambda s: print(json.dumps({k: v for k, v in s.items() if k != "loss_history"}, indent=1)))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import numpy as np
 import envs_mjx
 from xsrl_jax import compile_cache, evaluate, host, parallel, xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError, template
-from xsrl_jax.logging import Progress, RunLogger
+from xsrl_jax.logging import RunLogger, RunProgress
 
 
 class TrainingError(RuntimeError):
@@ -89,23 +89,8 @@ class EarlyStopping:
         return dataclasses.asdict(self)
 
 
-def check_resumable(ckpt: Checkpointer, cfg: dict, fingerprint: dict, error_cls=RuntimeError) -> int | None:
-    """The checkpoint step a run would resume from (None: a fresh start), decided from the checkpoint's meta alone, so
-    that a refusal comes before anything is compiled or written into the run directory.
-
-    Checkpoints without ``resume=true`` raise ``error_cls``; a checkpoint of another config raises CheckpointError
-    (never a silent restart); a corrupt latest checkpoint raises CheckpointError."""
-    step = ckpt.latest_step()
-    if step is None:
-        return None
-    if not cfg.get("resume", False):
-        raise error_cls(f"{cfg['run_dir']} already holds checkpoints (last epoch {step}); pass "
-                        f"resume=true to continue it, or choose another run_dir")
-    meta = ckpt.read_meta(step)
-    if meta.get("fingerprint") != json.loads(json.dumps(fingerprint)):
-        raise CheckpointError(f"checkpoint in {cfg['run_dir']} was made with {meta.get('fingerprint')}, "
-                              f"not with this config {fingerprint}: refusing to resume it")
-    return step
+# cli: call site -- resume=false|true|auto and the checks of the checkpoint to resume (xsrl_jax/resume.py)
+from xsrl_jax.resume import check_resumable  # noqa: E402
 
 
 def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, step: int | None):
@@ -116,9 +101,7 @@ def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, step: int | None):
     es = cfg["early_stopping"]
     stopper = EarlyStopping(window=es["window"], patience=es["patience"], min_epochs=es["min_epochs"],
                             rel_tol=es["rel_tol"])
-    if step is None:
-        if cfg.get("resume", False):
-            print(f"resume=true but {ckpt.directory} has no checkpoint yet: starting from scratch")
+    if step is None:  # resume=true without a checkpoint was refused by check_resumable
         return carry, None, 0, stopper
     carry, meta = ckpt.restore(carry, step=step)
     return carry, meta, int(meta["epoch"]), EarlyStopping(**meta["early_stopping"])
@@ -195,9 +178,6 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
     fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": num_envs, "seed": int(cfg["seed"])}
     resume_step = check_resumable(ckpt, cfg, fingerprint, TrainingError)  # a refusal leaves the run dir as it was
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w") as f:
-        json.dump(cfg, f, indent=1, default=str)
 
     if on_host and str(cfg.get("devices", 1)) != "1":
         raise ValueError(f"devices={cfg.get('devices')}: the host env {cfg['env']['name']!r} runs on one device")
@@ -229,6 +209,9 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
                 raise CheckpointError(f"the PyBullet env state saved in {run_dir} does not reproduce the saved "
                                       f"observations: refusing to resume")
 
+    os.makedirs(run_dir, exist_ok=True)  # cli: moved after the restore, so that a failed resume leaves it as it was
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump(cfg, f, indent=1, default=str)
     logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
     ts_name, ts_options = venv.testset if on_host else (cfg["env"]["name"], dict(cfg["env"].get("options") or {}))
     testset = evaluate.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
@@ -240,8 +223,10 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
     max_epochs = int(cfg["max_epochs"])
     if max_steps:
         max_epochs = min(max_epochs, math.ceil(max_steps / steps_per_epoch))
-    progress = Progress(total=max_epochs * steps_per_epoch, initial=epoch * steps_per_epoch,
-                        disable=not cfg.get("progress", True))
+    progress = RunProgress(max_epochs, epoch, steps_per_epoch,  # cli: call site (the total, the ETA, the words)
+                           stopper if cfg["early_stopping"]["enabled"] else None,
+                           "max_steps" if max_steps and max_epochs < int(cfg["max_epochs"]) else "max_epochs",
+                           disable=not cfg.get("progress", True))
     summary: dict[str, Any] = {"run_dir": run_dir, "stopped": "max_epochs"}
     try:
         while epoch < max_epochs:
@@ -266,6 +251,7 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
             if not cfg["early_stopping"]["enabled"]:
                 stopper.history.append(scalars["train/loss_next_obs"])
             step = epoch * steps_per_epoch
+            progress.epoch_done(epoch, scalars["train/loss_next_obs"], dt)  # cli: call site
             logger.scalars(step, scalars)
             if "explore/end_reached" in logs["steps"]:
                 end_detection = _explore(logger, run_dir, logs, epoch, step, steps_per_epoch, xcfg, end_detection,
@@ -277,14 +263,16 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
             if cfg.get("recon_every", 1) and epoch % int(cfg["recon_every"]) == 0:
                 logger.image(step, "reconstruction", _reconstruction(carry, xcfg, spec))
             if cfg.get("video_every", 0) and epoch % int(cfg["video_every"]) == 0 and xcfg.uses_policy:
+                progress.status("video")  # cli: call site
                 logger.video(step, "discovery_policy", _policy_video(venv, carry, xcfg, spec,
                                                                      int(cfg.get("video_steps", 100))))
             meta = {"epoch": epoch, "fingerprint": fingerprint, "early_stopping": stopper.to_json(),
                     "end_detection": end_detection}
             if on_host:
                 meta["env_state"] = venv.vec.get_state()
+            progress.status("checkpoint")  # cli: call site
             ckpt.save(epoch, carry, meta)
-            progress.update(steps_per_epoch, loss=f"{scalars['train/loss_next_obs']:.2f}")
+            progress.status(None)  # cli: call site
             if stop:
                 summary["stopped"] = "early_stopping"
                 break
@@ -294,6 +282,7 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
             if end_detection is not None and cfg.get("stop_at_end", False):
                 summary["stopped"] = "end_reached"  # the original's --evalExplor: stop once an agent got there
                 break
+        progress.status("summary")  # cli: call site
     finally:
         progress.close()
         logger.close()
@@ -306,6 +295,8 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
         summary["test_next_frame_error"] = float(eval_fn(carry.xsrl.phi, carry.xsrl.omega))
     with open(os.path.join(run_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
+    logging.getLogger("xsrl_jax.run").info("stopped (%s) after epoch %d: summary in %s", summary["stopped"], epoch,
+                                           os.path.join(run_dir, "summary.json"))  # cli: call site
     return summary
 
 
@@ -421,15 +412,11 @@ def _rollout_frames(env, xcfg, spec, steps):
 
 
 def main() -> None:
-    import hydra
-    from omegaconf import OmegaConf
+    """``python -m xsrl_jax.train``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py."""
+    from xsrl_jax import cli_config  # cli: call site
 
-    @hydra.main(config_path="conf", config_name="config", version_base="1.3")
-    def _main(cfg) -> None:
-        summary = run(OmegaConf.to_container(cfg, resolve=True))
-        print(json.dumps({k: v for k, v in summary.items() if k != "loss_history"}, indent=1))
-
-    _main()
+    cli_config.cli("train", "conf", "config", run, checks=cli_config.check_train, errors=(TrainingError, CheckpointError),
+                   report=lambda s: print(json.dumps({k: v for k, v in s.items() if k != "loss_history"}, indent=1)))
 
 
 if __name__ == "__main__":

@@ -634,17 +634,13 @@ def _register_resolvers() -> None:
 
 
 def main() -> None:
-    import hydra
-    from omegaconf import OmegaConf
+    """``python -m xsrl_jax.transfer``: checks, refusals and Ctrl-C in xsrl_jax/cli_config.py."""
+    from xsrl_jax import cli_config  # cli: call site
 
     _register_resolvers()
-
-    @hydra.main(config_path="conf_transfer", config_name="config", version_base="1.3")
-    def _main(cfg) -> None:
-        result = run(OmegaConf.to_container(cfg, resolve=True))
-        print(json.dumps({k: v for k, v in result.items() if k not in ("curve", "final_scores")}, indent=1))
-
-    _main()
+    cli_config.cli("transfer", "conf_transfer", "config", run, checks=cli_config.check_transfer, errors=(ReprError,),
+                   resume_hint=False, report=lambda r: print(json.dumps(
+                       {k: v for k, v in r.items() if k not in ("curve", "final_scores")}, indent=1)))
 
 
 if __name__ == "__main__":

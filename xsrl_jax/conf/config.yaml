@@ -4,6 +4,7 @@ defaults:
   - algo: xsrl
   - _self_
   - optional preset: null   # preset=quick: a few minutes on 2 CPU cores
+  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/train.log (xsrl_jax/cli_config.py)
 
 seed: 0
 compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)
@@ -30,11 +31,13 @@ progress: true
 checkpoint_keep: 2
 testset_dir: runs/testsets
 
-hydra:
+hydra:   # Hydra writes nothing into run_dir (a refused command leaves it as it was): no .hydra/, no job log
   run:
-    dir: ${run_dir}
+    dir: .
+  output_subdir: null
   sweep:
     dir: runs/multirun
     subdir: ${env.name}_${algo.name}_s${seed}
   job:
+    name: train
     chdir: false

@@ -5,6 +5,7 @@ defaults:
   - repr: ground_truth
   - _self_
   - optional preset: null   # preset=quick: tiny budgets for a CPU smoke run
+  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/transfer.log (xsrl_jax/cli_config.py)
 
 seed: 0
 compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)
@@ -29,11 +30,13 @@ sac:                       # Brax SAC (xsrl_jax.transfer.SACConfig); spec 6.2 wh
   num_eval_envs: 10
   reward_scaling: 1.0
 
-hydra:
+hydra:   # Hydra writes nothing into run_dir (a refused command leaves it as it was): no .hydra/, no job log
   run:
-    dir: ${run_dir}
+    dir: .
+  output_subdir: null
   sweep:
     dir: runs/transfer/multirun
     subdir: ${env.name}_${repr.name}${repr.tag}_s${seed}
   job:
+    name: transfer
     chdir: false

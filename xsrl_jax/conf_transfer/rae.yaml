@@ -4,6 +4,7 @@ defaults:
   - env: pendulum
   - _self_
   - optional rae_preset: null   # rae_preset=quick: a few minutes on 2 CPU cores
+  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/rae.log (xsrl_jax/cli_config.py)
 
 seed: 0
 compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)
@@ -36,11 +37,13 @@ progress: true
 checkpoint_keep: 2
 testset_dir: runs/testsets
 
-hydra:
+hydra:   # Hydra writes nothing into run_dir (a refused command leaves it as it was): no .hydra/, no job log
   run:
-    dir: ${run_dir}
+    dir: .
+  output_subdir: null
   sweep:
     dir: runs/multirun
     subdir: ${env.name}_${rae_name:${rae.explor}}_s${seed}
   job:
+    name: rae
     chdir: false
