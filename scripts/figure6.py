@@ -56,7 +56,7 @@ def run_one(out: str, algo: str, distractor: bool, seed: int, args) -> dict:
                      f"+env.options.srl_horizon={500 - 31}", "early_stopping.enabled=false", "video_every=0",
                      f"visit_every={args.visit_every}", f"recon_every={args.visit_every}", "progress=false",
                      f"eval_every={args.eval_every}", f"testset_dir={os.path.join(out, 'testsets')}",
-                     f"resume={str(os.path.isdir(os.path.join(run_dir, 'checkpoints'))).lower()}"]
+                     "resume=auto"]  # continue a cut run, start one that has no checkpoint yet
         if distractor:
             overrides.append("+env.options.distractor=true")
         if args.epoch_steps:

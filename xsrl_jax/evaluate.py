@@ -198,12 +198,22 @@ def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv))
-    unknown = sorted(set(args) - {"run_dir", "epoch"})
+    from xsrl_jax.checkpoint import CheckpointError
+
+    argv = sys.argv[1:] if argv is None else argv
+    usage = "usage: python -m xsrl_jax.evaluate run_dir=DIR [epoch=N]"
+    args = dict(a.split("=", 1) for a in argv if "=" in a)
+    unknown = sorted(set(args) - {"run_dir", "epoch"}) + [a for a in argv if "=" not in a]
     if unknown or "run_dir" not in args:
-        raise SystemExit(f"usage: python -m xsrl_jax.evaluate run_dir=DIR [epoch=N]; got {sorted(args)}")
+        raise SystemExit(f"error: {usage}; got {argv}")
+    if "epoch" in args and not args["epoch"].isdigit():
+        raise SystemExit(f"error: epoch={args['epoch']!r} is not valid: epoch takes an integer >= 0 ({usage})")
     epoch = int(args["epoch"]) if "epoch" in args else None
-    print(json.dumps(evaluate_run(args["run_dir"], epoch), indent=1))
+    try:  # cli: one line, no traceback, for a missing run or checkpoint
+        out = evaluate_run(args["run_dir"], epoch)
+    except (FileNotFoundError, CheckpointError) as e:
+        raise SystemExit(f"error: {' '.join(str(e).split())}") from None
+    print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":
