@@ -25,9 +25,6 @@ from typing import Any, Callable, Iterable
 
 __all__ = ["ConfigError", "Refusal", "refusal", "validate", "cli", "RULES"]
 
-log = logging.getLogger("xsrl_jax.cli")
-
-
 class ConfigError(ValueError):
     """A config that is refused before anything is built or written."""
 

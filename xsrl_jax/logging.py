@@ -316,7 +316,8 @@ class RunProgress:
 
     def __init__(self, max_epochs: int, epoch: int, steps_per_epoch: int, stopper=None, bound: str = "max_epochs",
                  disable: bool = False, desc: str = "train"):
-        self.max_epochs, self.steps_per_epoch, self.stopper, self.bound = int(max_epochs), steps_per_epoch, stopper, bound
+        self.max_epochs, self.steps_per_epoch = int(max_epochs), steps_per_epoch
+        self.stopper, self.bound = stopper, bound
         self.desc, self.loss = desc, None
         total, why = self._horizon(epoch)
         self._bar = Progress(total=total, desc=self._desc(why), initial=epoch, disable=disable, unit="epoch")

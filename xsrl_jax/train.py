@@ -415,7 +415,8 @@ def main() -> None:
     """``python -m xsrl_jax.train``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py."""
     from xsrl_jax import cli_config  # cli: call site
 
-    cli_config.cli("train", "conf", "config", run, checks=cli_config.check_train, errors=(TrainingError, CheckpointError),
+    cli_config.cli("train", "conf", "config", run, checks=cli_config.check_train,
+                   errors=(TrainingError, CheckpointError),
                    report=lambda s: print(json.dumps({k: v for k, v in s.items() if k != "loss_history"}, indent=1)))
 
 
