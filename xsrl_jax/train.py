@@ -3,7 +3,8 @@
 Config groups: ``env/`` (pendulum, cheetah), ``algo/`` (xsrl, xsrl_maxent, xsrl_random), ``preset/`` (quick).
 Multirun over seeds: ``python -m xsrl_jax.train -m seed=0,1,2``. A run directory holds the resolved config, the
 TensorBoard events and ``metrics.jsonl``, reconstructions and policy videos, Orbax checkpoints (one per epoch) and
-``summary.json``. ``resume=true`` continues a killed run bit-for-bit from its last checkpoint.
+``summary.json``. ``resume=true`` continues a killed run bit-for-bit from its last checkpoint (``resume=auto``: or
+starts it where there is none); refusals, Ctrl-C and the run's log: ``xsrl_jax/cli_config.py``.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import envs_mjx
 from xsrl_jax import compile_cache, evaluate, host, parallel, xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError, template
 from xsrl_jax.logging import RunLogger, RunProgress
+from xsrl_jax.resume import check_resumable  # cli: call site (resume=false|true|auto, the checkpoint's checks)
 
 
 class TrainingError(RuntimeError):
@@ -87,10 +89,6 @@ class EarlyStopping:
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
-
-
-# cli: call site -- resume=false|true|auto and the checks of the checkpoint to resume (xsrl_jax/resume.py)
-from xsrl_jax.resume import check_resumable  # noqa: E402
 
 
 def start_or_resume(ckpt: Checkpointer, carry, cfg: dict, step: int | None):

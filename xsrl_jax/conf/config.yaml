@@ -11,7 +11,7 @@ compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   #
 num_envs: 32               # agents (the original: 32)
 devices: 1                 # data-parallel over the agents: 1, N (first N devices) or all
 run_dir: runs/${env.name}_${algo.name}_s${seed}
-resume: false              # continue from run_dir's last checkpoint (bit-for-bit)
+resume: false              # true: continue run_dir's last checkpoint (bit-for-bit), refused if none; auto: continue or start
 max_steps: 0               # step budget (training steps = env steps of all agents); 0: none
 max_epochs: 1000000        # the original: n_epochs=1e6 with early stopping
 early_stopping:            # spec 3.7
@@ -28,7 +28,7 @@ visit_every: 1             # maze: map of visited positions every N epochs (imag
 stop_at_end: false         # maze: stop once an agent crossed the end-of-maze line (the original's --evalExplor)
 tensorboard: true
 progress: true
-checkpoint_keep: 2
+checkpoint_keep: 2         # checkpoints kept (the last ones; each holds the whole state: ~190 MB for the quick preset)
 testset_dir: runs/testsets
 
 hydra:   # Hydra writes nothing into run_dir (a refused command leaves it as it was): no .hydra/, no job log

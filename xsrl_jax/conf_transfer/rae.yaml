@@ -10,7 +10,7 @@ seed: 0
 compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)
 num_envs: 32               # agents (the original: 32)
 run_dir: runs/${env.name}_${rae_name:${rae.explor}}_s${seed}
-resume: false
+resume: false              # true: continue run_dir's last checkpoint (refused if none); auto: continue or start
 max_steps: 0               # 0: no step budget (early stopping)
 max_epochs: 1000000
 rae:                       # xsrl_jax.rae.RAEConfig (spec 5)
@@ -34,7 +34,7 @@ eval_every: 1              # test-set reconstruction error every N epochs
 recon_every: 1
 tensorboard: true
 progress: true
-checkpoint_keep: 2
+checkpoint_keep: 2         # checkpoints kept (the last ones; each holds the whole state: ~190 MB for the quick preset)
 testset_dir: runs/testsets
 
 hydra:   # Hydra writes nothing into run_dir (a refused command leaves it as it was): no .hydra/, no job log
