@@ -34,7 +34,7 @@ eval_every: 1              # test-set reconstruction error every N epochs
 recon_every: 1
 tensorboard: true
 progress: true
-checkpoint_keep: 2         # checkpoints kept (the last ones; each holds the whole state: ~190 MB for the quick preset)
+checkpoint_keep: 2         # checkpoints kept (the last ones; each holds the whole training state)
 testset_dir: runs/testsets
 
 hydra:   # Hydra writes nothing into run_dir (a refused command leaves it as it was): no .hydra/, no job log
