@@ -290,6 +290,9 @@ def run(cfg: dict) -> dict:
 
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    from xsrl_jax import cli_config
+
+    cli_config.validate(cfg, None, cli_config.RULES["rae"])  # cli: call site (types and ranges; ConfigError)
     compile_cache.enable(cfg.get("compile_cache"))
     num_envs = int(cfg["num_envs"])
     rcfg = rae_config(cfg["rae"], num_envs)

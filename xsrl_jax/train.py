@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
-from xsrl_jax import compile_cache, evaluate, host, parallel, xsrl
+from xsrl_jax import cli_config, compile_cache, evaluate, host, parallel, xsrl
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError, template
 from xsrl_jax.logging import RunLogger, RunProgress
 from xsrl_jax.resume import check_resumable  # cli: call site (resume=false|true|auto, the checkpoint's checks)
@@ -155,6 +155,7 @@ def run(cfg: dict) -> dict:
     """Trains from a plain config dict (the resolved Hydra config); returns the summary."""
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):  # Orbax logs every save at INFO
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    cli_config.validate(cfg, None, cli_config.RULES["train"])  # cli: call site (types and ranges; ConfigError)
     compile_cache.enable(cfg.get("compile_cache"))
     num_envs = int(cfg["num_envs"])
     xcfg = algo_config(cfg["algo"], num_envs)  # before any compile: bad keys fail here
@@ -411,8 +412,6 @@ def _rollout_frames(env, xcfg, spec, steps):
 
 def main() -> None:
     """``python -m xsrl_jax.train``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py."""
-    from xsrl_jax import cli_config  # cli: call site
-
     cli_config.cli("train", "conf", "config", run, checks=cli_config.check_train,
                    errors=(TrainingError, CheckpointError),
                    report=lambda s: print(json.dumps({k: v for k, v in s.items() if k != "loss_history"}, indent=1)))
