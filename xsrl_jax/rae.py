@@ -36,7 +36,7 @@ from flax import struct
 
 import envs_mjx
 from envs_mjx.wrappers import staggered_horizons
-from xsrl_jax import config, evaluate, runner, runs, sac, xsrl
+from xsrl_jax import cli_config, config, evaluate, runner, runs, sac, xsrl
 from xsrl_jax import networks as nw
 from xsrl_jax.checkpoint import template
 from xsrl_jax.config import RAEConfig
@@ -228,6 +228,7 @@ def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | N
 def run(cfg: dict) -> dict:
     """Trains an RAE from a plain config dict (the resolved Hydra config); returns the summary."""
     runner.setup(cfg)
+    cli_config.validate(cfg, None, cli_config.RULES["rae"])  # types and ranges (ConfigError)
     rcfg = rae_config(cfg["rae"], int(cfg["num_envs"]))
     venv = make_env(cfg["env"], rcfg)
     policy = explor_policy(cfg["env"]["name"], rcfg)
@@ -248,6 +249,7 @@ class RAEAlgorithm(runner.Algorithm):
     loss_name = "RAE loss"
     loss_key = "train/loss"
     eval_name = "reconstruction_error"
+    progress_desc = "rae"
 
     def __init__(self, cfg: dict, rcfg: RAEConfig, venv, policy: Callable | None):
         self.rcfg, self.n_stack = rcfg, venv.config.n_stack
@@ -293,21 +295,17 @@ def register_resolvers() -> None:
 
 
 def main() -> None:
+    """``python -m xsrl_jax.rae``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py."""
     from envs_mjx import xla_flags
+    from xsrl_jax import cli_config  # cli: call site
+    from xsrl_jax.checkpoint import CheckpointError
 
     xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
-    import hydra
-    from omegaconf import OmegaConf
 
     config.register()
     register_resolvers()
-
-    @hydra.main(config_path="conf_transfer", config_name="rae", version_base="1.3")
-    def _main(cfg) -> None:
-        summary = run(OmegaConf.to_container(cfg, resolve=True))
-        print(json.dumps({k: v for k, v in summary.items() if k != "loss_history"}, indent=1))
-
-    _main()
+    cli_config.cli("rae", "conf_transfer", "rae", run, checks=cli_config.check_rae, errors=(RAEError, CheckpointError),
+                   report=lambda s: print(json.dumps({k: v for k, v in s.items() if k != "loss_history"}, indent=1)))
 
 
 if __name__ == "__main__":

@@ -27,8 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from xsrl_jax import compile_cache, runs
-from xsrl_jax.checkpoint import Checkpointer, CheckpointError
-from xsrl_jax.logging import Progress, RunLogger
+from xsrl_jax.checkpoint import Checkpointer
+from xsrl_jax.logging import RunLogger, RunProgress
+from xsrl_jax.resume import check_resumable  # resume=false|true|auto, the checkpoint's checks
 
 
 def quiet_libraries() -> None:
@@ -70,25 +71,6 @@ class EarlyStopping:
         return dataclasses.asdict(self)
 
 
-def check_resumable(ckpt: Checkpointer, cfg: dict, fingerprint: dict, error_cls=RuntimeError) -> int | None:
-    """The checkpoint step a run would resume from (None: a fresh start), decided from the checkpoint's meta alone, so
-    that a refusal comes before anything is compiled or written into the run directory.
-
-    Checkpoints without ``resume=true`` raise ``error_cls``; a checkpoint of another config raises CheckpointError
-    (never a silent restart); a corrupt latest checkpoint raises CheckpointError."""
-    step = ckpt.latest_step()
-    if step is None:
-        return None
-    if not cfg.get("resume", False):
-        raise error_cls(f"{cfg['run_dir']} already holds checkpoints (last epoch {step}); pass "
-                        f"resume=true to continue it, or choose another run_dir")
-    meta = ckpt.read_meta(step)
-    if meta.get("fingerprint") != json.loads(json.dumps(fingerprint)):
-        raise CheckpointError(f"checkpoint in {cfg['run_dir']} was made with {meta.get('fingerprint')}, "
-                              f"not with this config {fingerprint}: refusing to resume it")
-    return step
-
-
 class Algorithm:
     """What a trainer supplies to the runner. Subclasses set the attributes and may override the hooks.
 
@@ -101,6 +83,7 @@ class Algorithm:
     loss_name: str = "loss"  # in the NaN message
     loss_key: str = "train/loss"
     eval_name: str = "error"
+    progress_desc: str = "train"  # the progress bar's label
     steps_per_epoch: int
     num_envs: int
     init: Callable[[jax.Array], Any]
@@ -149,7 +132,6 @@ class RunDir:
         self.fingerprint = fingerprint
         self.ckpt = Checkpointer(os.path.join(self.path, "checkpoints"), max_to_keep=int(cfg.get("checkpoint_keep", 2)))
         self.resume_step = check_resumable(self.ckpt, cfg, fingerprint, error_cls)  # a refusal changes nothing
-        runs.write_config(self.path, cfg)
         es = cfg["early_stopping"]
         self.early_stopping = bool(es["enabled"])
         self.stopper = EarlyStopping(window=es["window"], patience=es["patience"], min_epochs=es["min_epochs"],
@@ -161,18 +143,17 @@ class RunDir:
         """A fresh start, or the checkpoint ``resume_step`` restored over ``carry`` (the template). Returns
         (carry, meta or None) and opens the logger (a resume purges TensorBoard's later events of the killed run)."""
         meta = None
-        if self.resume_step is None:
-            if self.cfg.get("resume", False):
-                print(f"resume=true but {self.ckpt.directory} has no checkpoint yet: starting from scratch")
-        else:
+        if self.resume_step is not None:  # resume=true without a checkpoint was refused by check_resumable
             carry, meta = self.ckpt.restore(carry, step=self.resume_step)
             self.epoch = int(meta["epoch"])
             self.stopper = EarlyStopping(**meta["early_stopping"])
+        runs.write_config(self.path, cfg=self.cfg)  # after the restore: a failed resume leaves the run dir as it was
         purge = None if meta is None else self.epoch * self.steps_per_epoch + 1  # events after the checkpoint
         self.logger = RunLogger(self.path, tensorboard=bool(self.cfg.get("tensorboard", True)), resume_step=purge)
         return carry, meta
 
     steps_per_epoch: int = 1
+    progress: RunProgress | None = None  # the run's progress bar, for an algorithm's status words
 
     def record_loss(self, loss: float) -> bool:
         """The epoch's loss into the early stopper; True when it says stop."""
@@ -220,10 +201,14 @@ def run(cfg: dict, algo: Algorithm, run_dir: RunDir, summary: dict | None = None
         if meta is not None:
             algo.restored(carry, meta)
         max_epochs, max_steps = epoch_budget(cfg, spe)
-        progress = Progress(total=max_epochs * spe, initial=run_dir.epoch * spe, disable=not cfg.get("progress", True))
+        bound = "max_steps" if max_steps and max_epochs < int(cfg["max_epochs"]) else "max_epochs"
+        progress = RunProgress(max_epochs, run_dir.epoch, spe, run_dir.stopper if run_dir.early_stopping else None,
+                               bound, disable=not cfg.get("progress", True), desc=algo.progress_desc)
+        run_dir.progress = progress
         summary = {"run_dir": run_dir.path, "stopped": "max_epochs", **(summary or {})}
         try:
             carry = _loop(cfg, algo, run_dir, carry, max_epochs, max_steps, progress, summary)
+            progress.status("summary")
         finally:
             progress.close()
     finally:
@@ -231,7 +216,10 @@ def run(cfg: dict, algo: Algorithm, run_dir: RunDir, summary: dict | None = None
     summary.update(algo.summary())
     if run_dir.epoch:
         summary[f"test_{algo.eval_name}"] = float(algo.evaluate(carry))
-    return run_dir.write_summary(summary)
+    summary = run_dir.write_summary(summary)
+    logging.getLogger("xsrl_jax.run").info("stopped (%s) after epoch %d: summary in %s", summary["stopped"],
+                                           run_dir.epoch, os.path.join(run_dir.path, "summary.json"))
+    return summary
 
 
 def _loop(cfg, algo: Algorithm, rd: RunDir, carry, max_epochs, max_steps, progress, summary):
@@ -257,14 +245,16 @@ def _loop(cfg, algo: Algorithm, rd: RunDir, carry, max_epochs, max_steps, progre
             scalars[f"test/{algo.eval_name}"] = float(algo.evaluate(carry))
         stop = rd.record_loss(scalars[algo.loss_key])
         step = rd.epoch * spe
+        progress.epoch_done(rd.epoch, scalars[algo.loss_key], dt)
         rd.logger.scalars(step, scalars)
         algo.after_epoch(rd, carry, logs, rd.epoch, step)
         if recon_every and rd.epoch % recon_every == 0:
             img = algo.reconstruction(carry)
             if img is not None:
                 rd.logger.image(step, "reconstruction", img)
+        progress.status("checkpoint")
         rd.save(carry, algo.meta())
-        progress.update(spe, loss=f"{scalars[algo.loss_key]:.2f}")
+        progress.status(None)
         if stop:
             summary["stopped"] = "early_stopping"
             break

@@ -3,7 +3,8 @@
 Config groups: ``env/`` (pendulum, cheetah), ``algo/`` (xsrl, xsrl_maxent, xsrl_random), ``preset/`` (quick).
 Multirun over seeds: ``python -m xsrl_jax.train -m seed=0,1,2``. A run directory holds the resolved config, the
 TensorBoard events and ``metrics.jsonl``, reconstructions and policy videos, Orbax checkpoints (one per epoch) and
-``summary.json``. ``resume=true`` continues a killed run bit-for-bit from its last checkpoint.
+``summary.json``. ``resume=true`` continues a killed run bit-for-bit from its last checkpoint (``resume=auto``: or
+starts it where there is none); refusals, Ctrl-C and the run's log: ``xsrl_jax/cli_config.py``.
 
 The epoch loop is :func:`xsrl_jax.runner.run`'s; this module supplies XSRL to it (:class:`XSRLAlgorithm`: the jitted
 programs of a JAX env, cached per config, or the host env's epoch; the epoch's scalars; the maze's exploration
@@ -21,7 +22,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from xsrl_jax import config, evaluate, host, parallel, runner, runs, xsrl
+from xsrl_jax import cli_config, config, evaluate, host, parallel, runner, runs, xsrl
 from xsrl_jax.checkpoint import CheckpointError, template
 from xsrl_jax.logging import RunLogger
 
@@ -79,6 +80,7 @@ def _programs(env_json: str, xcfg: xsrl.XSRLConfig) -> Programs:
 def run(cfg: dict) -> dict:
     """Trains from a plain config dict (the resolved Hydra config); returns the summary."""
     runner.setup(cfg)
+    cli_config.validate(cfg, None, cli_config.RULES["train"])  # types and ranges (ConfigError)
     num_envs = int(cfg["num_envs"])
     xcfg = runs.algo_config(cfg["algo"], num_envs)  # before any compile: bad keys fail here
     if cfg["env"]["name"] in host.HOST_ENVS:
@@ -186,6 +188,8 @@ class XSRLAlgorithm(runner.Algorithm):
                 scalars_end["explore/end_steps"] = float(self.end_detection["gradients"])
             run.logger.scalars(step, scalars_end)
         if cfg.get("video_every", 0) and epoch % int(cfg["video_every"]) == 0 and xcfg.uses_policy:
+            if run.progress is not None:
+                run.progress.status("video")
             run.logger.video(step, "discovery_policy", _policy_video(self.venv, carry, xcfg, self.spec,
                                                                      int(cfg.get("video_steps", 100))))
 
@@ -312,20 +316,14 @@ def _rollout_frames(env, xcfg, spec, steps):
 
 
 def main() -> None:
+    """``python -m xsrl_jax.train``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py."""
     from envs_mjx import xla_flags
 
     xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
-    import hydra
-    from omegaconf import OmegaConf
-
     config.register()
-
-    @hydra.main(config_path="conf", config_name="config", version_base="1.3")
-    def _main(cfg) -> None:
-        summary = run(OmegaConf.to_container(cfg, resolve=True))
-        print(json.dumps({k: v for k, v in summary.items() if k != "loss_history"}, indent=1))
-
-    _main()
+    cli_config.cli("train", "conf", "config", run, checks=cli_config.check_train,
+                   errors=(TrainingError, CheckpointError),
+                   report=lambda s: print(json.dumps({k: v for k, v in s.items() if k != "loss_history"}, indent=1)))
 
 
 if __name__ == "__main__":

@@ -6,12 +6,13 @@ defaults:
                             # explor, explor_policy, explor_prob, init, impl
   - _self_
   - optional rae_preset: null   # rae_preset=quick: a few minutes on 2 CPU cores
+  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/rae.log (xsrl_jax/cli_config.py)
 
 seed: 0
 compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)
 num_envs: 32               # agents (the original: 32)
 run_dir: runs/${env.name}_${rae_name:${rae.explor}}_s${seed}
-resume: false
+resume: false              # true: continue run_dir's last checkpoint (refused if none); auto: continue or start
 max_steps: 0               # 0: no step budget (early stopping)
 max_epochs: 1000000
 # rae.explor=true: RAE-explor (random starts, 250..281-step episodes, half the steps from rae.explor_policy, a
@@ -26,14 +27,16 @@ eval_every: 1              # test-set reconstruction error every N epochs
 recon_every: 1
 tensorboard: true
 progress: true
-checkpoint_keep: 2
+checkpoint_keep: 2         # checkpoints kept (the last ones; each holds the whole training state)
 testset_dir: runs/testsets
 
-hydra:
+hydra:   # Hydra writes nothing into run_dir (a refused command leaves it as it was): no .hydra/, no job log
   run:
-    dir: ${run_dir}
+    dir: .
+  output_subdir: null
   sweep:
     dir: runs/multirun
     subdir: ${env.name}_${rae_name:${rae.explor}}_s${seed}
   job:
+    name: rae
     chdir: false
