@@ -11,7 +11,9 @@ energy-pumping controller from a task-mode start, the cheetah runs a sinusoidal 
 
 from __future__ import annotations
 
+import dataclasses
 import fcntl
+import functools
 import json
 import os
 import sys
@@ -72,6 +74,11 @@ SCRIPTS: dict[str, tuple[str, Callable[[np.ndarray, int], np.ndarray]]] = {
 NOT_IN_TESTSET = ("srl_horizon", "srl_stagger", "task_horizon", "check_actions")  # env options that do not change
 # what a test trajectory shows
 DECISIONS = {"maze": 480}  # spec 8: the original's maze test set has >= 441 transitions
+MEASURES = {  # the names of the test sets' ground-truth components (``measures``), for the probes' reports
+    "pendulum": ("x", "x_dot", "cos_theta", "sin_theta", "theta_dot"),
+    "cheetah": ("z", "vx", "vy", "vz", "roll", "pitch") + tuple(f"{q}{j}" for j in range(6) for q in ("q", "qd")),
+    "maze": ("x", "y", "theta"),
+}
 
 
 def make_testset(name: str, options: dict | None = None, decisions: int | None = None,
@@ -163,47 +170,197 @@ def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array
     return jnp.mean(errs)
 
 
-def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
-    """Restores a run's checkpoint and computes its test-set error."""
-    from xsrl_jax import train, xsrl
-    from xsrl_jax.checkpoint import Checkpointer, template
+# ---------------------------------------------------------------------------------------- probes (xsrl_jax.probes)
+def measure_names(testset: dict) -> list[str]:
+    """The names of the test set's ground-truth components (indices where the env has none listed)."""
+    k = testset["measures"].shape[1]
+    names = MEASURES.get(str(testset["env"]), ())
+    return list(names) if len(names) == k else [str(i) for i in range(k)]
 
+
+def xsrl_states(nets, cfg, phi, obs: jax.Array, acts: jax.Array) -> jax.Array:
+    """XSRL's recurrent state along a trajectory, as training and transfer run phi (spec 3.1, 6.3): s_0 =
+    phi(o_0, 0, 0) (the reset without its noise; ``state_init='noise'``: s_0 = 0), s_{t+1} = phi(o_t, s_t, a_t).
+    obs: uint8[N+1, C, H, W], acts: [N, A]. Returns float32[N+1, S], row t the state of the t-th observation."""
+    from xsrl_jax import xsrl
+
+    o = xsrl.pixels_to_input(obs)
+    A = acts.shape[1]
+    alpha = nets.alpha.apply(phi["alpha"], o)  # one batch: alpha sees each observation once
+    s0 = xsrl.reset_state(nets, dataclasses.replace(cfg, state_noise=0.0), phi, o[:1], jax.random.PRNGKey(0), A)
+
+    def body(s, xs):
+        a_t, alpha_t = xs
+        s = xsrl.phi_apply(nets, phi, None, s, a_t[None], alpha_out=alpha_t[None])
+        return s, s[0]
+
+    _, states = jax.lax.scan(body, s0, (acts.astype(jnp.float32), alpha[:-1]))
+    return jnp.concatenate([s0, states], 0)
+
+
+def encoder_codes(encoder, params, obs: jax.Array) -> jax.Array:
+    """A feed-forward encoder (RAE's, a random network) on each observation: uint8[N+1, C, H, W] -> [N+1, d]."""
+    from xsrl_jax import xsrl
+
+    return encoder.apply(params, xsrl.pixels_to_input(obs))
+
+
+@functools.lru_cache(maxsize=8)
+def _xsrl_states_jit(cfg, spec) -> Callable:
+    from xsrl_jax import xsrl
+
+    nets = xsrl.make_nets(cfg, spec)
+    return jax.jit(lambda phi, obs, acts: xsrl_states(nets, cfg, phi, obs, acts))
+
+
+@functools.lru_cache(maxsize=8)
+def _codes_jit(encoder) -> Callable:
+    return jax.jit(lambda params, obs: encoder_codes(encoder, params, obs))
+
+
+def probe_xsrl(cfg, spec, phi, testset: dict) -> dict:
+    """:func:`xsrl_jax.probes.probe` of XSRL's state (``phi`` of config ``cfg``, ``spec``) on the test set."""
+    from xsrl_jax import probes
+
+    Z = _xsrl_states_jit(cfg, spec)(phi, jnp.asarray(testset["observations"]), jnp.asarray(testset["actions"]))
+    return probes.probe(np.asarray(Z), testset["measures"], measure_names(testset))
+
+
+def probe_encoder(encoder, params, testset: dict) -> dict:
+    """:func:`xsrl_jax.probes.probe` of a feed-forward encoder's code on the test set."""
+    from xsrl_jax import probes
+
+    Z = _codes_jit(encoder)(params, jnp.asarray(testset["observations"]))
+    return probes.probe(np.asarray(Z), testset["measures"], measure_names(testset))
+
+
+def probe_references(testset: dict, env, state_dim: int, key: jax.Array | None = None) -> dict[str, dict]:
+    """The reference rows of a probe table: the ground truth itself (the ceiling), open-loop time (the decision
+    index, the floor) and a random network (``xsrl_jax.transfer.random_network_repr`` of ``env``, frozen random
+    weights, output ``state_dim``)."""
+    from xsrl_jax import probes, transfer
+
+    G, names = testset["measures"], measure_names(testset)
+    rep = transfer.random_network_repr(env, state_dim, key=key)
+    codes = jax.jit(jax.vmap(lambda p: rep.reset(rep.frozen, {"pixels": p}, None)[0]))
+    return {"random network": probes.probe(np.asarray(codes(jnp.asarray(testset["observations"]))), G, names),
+            "ground truth": probes.probe(G, G, names),
+            "open-loop": probes.probe(np.arange(len(G), dtype=np.float64)[:, None], G, names)}
+
+
+def epoch_probes(cfg: dict, epoch: int, xcfg, spec, phi, testset: dict) -> dict[str, float]:
+    """The trainer's per-epoch probe of XSRL's state (``probe/r2``, ``probe/gtc``, ``probe/knn_mse``,
+    ``probe/r2/<component>``, ``probe/gtc/<component>``) every ``cfg['probe_every']`` epochs (0: never)."""
+    from xsrl_jax import probes
+
+    every = int(cfg.get("probe_every", 1) or 0)
+    if not every or epoch % every:
+        return {}
+    return probes.scalars(probe_xsrl(xcfg, spec, phi, testset))
+
+
+def epoch_probes_encoder(cfg: dict, epoch: int, encoder, params, testset: dict) -> dict[str, float]:
+    """As :func:`epoch_probes` for a feed-forward encoder (RAE)."""
+    from xsrl_jax import probes
+
+    every = int(cfg.get("probe_every", 1) or 0)
+    if not every or epoch % every:
+        return {}
+    return probes.scalars(probe_encoder(encoder, params, testset))
+
+
+def _read_config(run_dir: str) -> dict:
     cfg_path = os.path.join(run_dir, "config.json")
     if not os.path.exists(cfg_path):
-        raise FileNotFoundError(f"{run_dir} is not an XSRL run directory (no config.json)")
+        raise FileNotFoundError(f"{run_dir} is not an XSRL or RAE run directory (no config.json)")
     with open(cfg_path) as f:
-        cfg = json.load(f)
-    xcfg = train.algo_config(cfg["algo"], int(cfg["num_envs"]))
-    from xsrl_jax import host
+        return json.load(f)
 
+
+def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
+    """Restores a run's checkpoint; writes ``eval.json`` (XSRL: the test-set next-frame error) and ``probes.json``
+    (the probes of the run's representation and of the reference rows, :func:`probe_references`). Returns
+    eval.json's content with ``probes`` (label -> :func:`xsrl_jax.probes.probe` result) added."""
+    from xsrl_jax import compile_cache
+
+    cfg = _read_config(run_dir)
+    compile_cache.enable(cfg.get("compile_cache"))
+    if "rae" in cfg:
+        out, reps = _evaluate_rae(run_dir, cfg, epoch)
+    else:
+        out, reps = _evaluate_xsrl(run_dir, cfg, epoch)
+        with open(os.path.join(run_dir, "eval.json"), "w") as f:
+            json.dump(out, f, indent=1)
+    split = next(iter(reps.values()))["split"]
+    report = {"run_dir": run_dir, "epoch": out["epoch"], "testset": out["testset"], "split": split,
+              "components": list(next(iter(reps.values()))["components"]), "representations": reps}
+    with open(os.path.join(run_dir, "probes.json"), "w") as f:
+        json.dump(report, f, indent=1)
+    return {**out, "probes": reps}
+
+
+def _evaluate_xsrl(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, dict]:
+    from xsrl_jax import host, train, transfer, xsrl
+    from xsrl_jax.checkpoint import Checkpointer, template
+
+    xcfg = train.algo_config(cfg["algo"], int(cfg["num_envs"]))
     if cfg["env"]["name"] in host.HOST_ENVS:  # maze_bullet: no PyBullet env is started to evaluate its run
         hc = host.HostConfig()
         spec = xsrl.Spec(n_stack=hc.n_stack, action_dim=host.ACTION_SIZE, image_size=hc.image_size)
         target = host.carry_template(int(cfg["num_envs"]), xcfg, spec)
         ts_name, ts_options = host.testset_of(dict(cfg["env"].get("options") or {}))
+        pixel_env = envs_mjx.make(ts_name, mode="srl", check_actions=False, **ts_options)
     else:
         venv = train.make_env(cfg["env"], int(cfg["num_envs"]))
         spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
         target = template(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
         ts_name, ts_options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
+        pixel_env = venv
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
-    carry, meta = ckpt.restore(target, step=epoch)
+    try:
+        carry, meta = ckpt.restore(target, step=epoch)
+    finally:
+        ckpt.close()
     testset = load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
     err = next_frame_error(xsrl.make_nets(xcfg, spec), carry.xsrl.phi, carry.xsrl.omega, testset, spec.n_stack)
     out = {"run_dir": run_dir, "epoch": int(meta["epoch"]), "test_next_frame_error": float(err),
-           "transitions": int(testset["actions"].shape[0] - 1)}
-    with open(os.path.join(run_dir, "eval.json"), "w") as f:
-        json.dump(out, f, indent=1)
-    return out
+           "transitions": int(testset["actions"].shape[0] - 1), "testset": ts_name}
+    untrained = jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))[0].phi
+    reps = {transfer.LABELS.get(xcfg.algo, xcfg.algo): probe_xsrl(xcfg, spec, carry.xsrl.phi, testset),
+            "untrained phi": probe_xsrl(xcfg, spec, untrained, testset),
+            **probe_references(testset, pixel_env, xcfg.state_dim)}
+    return out, reps
+
+
+def _evaluate_rae(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, dict]:
+    from xsrl_jax import rae, transfer
+
+    name, options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
+    env = envs_mjx.make(name, mode="srl", check_actions=False, **options)
+    loaded = rae.load_encoder(run_dir, env, epoch=epoch)
+    testset = load_or_make_testset(name, cfg.get("testset_dir", "runs/testsets"), options)
+    out = {"run_dir": run_dir, "epoch": loaded["epoch"], "testset": name}
+    label = transfer.LABELS["rae_explor" if loaded["explor"] else "rae"]
+    reps = {label: probe_encoder(loaded["encoder"], loaded["params"], testset),
+            **probe_references(testset, env, loaded["state_dim"])}
+    return out, reps
 
 
 def main(argv: list[str] | None = None) -> None:
+    from xsrl_jax import probes
+
     args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv))
     unknown = sorted(set(args) - {"run_dir", "epoch"})
     if unknown or "run_dir" not in args:
         raise SystemExit(f"usage: python -m xsrl_jax.evaluate run_dir=DIR [epoch=N]; got {sorted(args)}")
     epoch = int(args["epoch"]) if "epoch" in args else None
-    print(json.dumps(evaluate_run(args["run_dir"], epoch), indent=1))
+    out = evaluate_run(args["run_dir"], epoch)
+    reps = out.pop("probes")
+    print(json.dumps(out, indent=1))
+    split = next(iter(reps.values()))["split"]
+    print(f"\nprobes on the {out['testset']} test set (ridge R^2 held out: {split['test']} test / {split['train']} "
+          f"train states; GTC; KNN-MSE k={probes.KNN_K}) -> {os.path.join(args['run_dir'], 'probes.json')}")
+    print(probes.table(reps))
 
 
 if __name__ == "__main__":

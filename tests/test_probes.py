@@ -1,0 +1,107 @@
+"""The probes (xsrl_jax/probes.py) on representations whose answer is known (numpy, CPU)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from xsrl_jax import probes
+
+
+def _trajectory(n: int = 200, seed: int = 0) -> np.ndarray:
+    """A smooth 4-d ground truth along a trajectory (as a test set's measures), one component constant."""
+    t = np.linspace(0, 6 * np.pi, n)
+    rng = np.random.default_rng(seed)
+    return np.stack([np.cos(t), np.sin(1.3 * t), 0.1 * t + 0.05 * rng.standard_normal(n), np.full(n, 2.0)], 1)
+
+
+def test_split_holds_out_whole_blocks_with_a_gap():
+    train, test, groups = probes.split(100)
+    assert not set(train) & set(test) and len(test) == 30
+    # the test part is 3 contiguous blocks of 10; no train state lies within GAP steps of a test state
+    assert [list(test[i:i + 10]) for i in (0, 10, 20)] == [list(range(10, 20)), list(range(40, 50)),
+                                                            list(range(70, 80))]
+    assert np.min(np.abs(train[:, None] - test[None, :])) == probes.GAP + 1
+    assert set(groups) == {0, 2, 3, 5, 6, 8, 9}
+    with pytest.raises(ValueError, match="at least 20 states"):
+        probes.split(10)
+    with pytest.raises(ValueError, match="test blocks"):
+        probes.split(100, test_blocks=(12,))
+
+
+def test_the_ground_truth_itself_and_a_linear_map_of_it_are_perfect():
+    G = _trajectory()
+    rng = np.random.default_rng(1)
+    M = rng.standard_normal((4, 7))  # an invertible-on-its-image linear map into 7 dims, plus an offset
+    for Z in (G, G @ M + 3.0):
+        r = probes.probe(Z, G, names=["a", "b", "c", "const"])
+        for n in "abc":
+            assert r["components"][n]["r2"] > 0.999
+        assert r["components"]["const"]["r2"] is None and r["components"]["const"]["gtc"] is None
+        assert r["r2"] > 0.999
+    r = probes.probe(G, G)
+    assert r["gtc"] == pytest.approx(1.0) and r["knn_mse"] < 0.05
+    # GTC of a component that appears (scaled, shifted) in Z is exactly 1
+    assert probes.gtc(np.c_[rng.standard_normal(200), -5 * G[:, 1] + 2], G)[1] == pytest.approx(1.0)
+
+
+def test_noise_knows_nothing():
+    G = _trajectory()
+    r2s, gtcs = [], []
+    for seed in range(5):
+        Z = np.random.default_rng(10 + seed).standard_normal((len(G), 20))
+        r = probes.probe(Z, G)
+        r2s.append(r["r2"])
+        gtcs.append(r["gtc"])
+    assert max(r2s) < 0.1  # held out, CV-chosen ridge: noise predicts no better than the test mean
+    assert max(gtcs) < 0.5  # the largest of 20 chance correlations over 200 samples
+
+
+def test_r2_of_one_component_in_the_representation():
+    G = _trajectory()
+    Z = np.c_[G[:, 0], np.random.default_rng(3).standard_normal(len(G))]
+    r = probes.probe(Z, G, names=["a", "b", "c", "const"])
+    assert r["components"]["a"]["r2"] > 0.99
+    assert r["components"]["b"]["r2"] < 0.2
+    # overall = the mean over the non-constant components
+    assert r["r2"] == pytest.approx(np.mean([r["components"][n]["r2"] for n in "abc"]))
+
+
+def test_knn_mse_definition():
+    rng = np.random.default_rng(0)
+    G = rng.standard_normal((50, 3))
+    assert probes.knn_mse(G, G, k=5) == pytest.approx(
+        np.mean([np.sort(np.sum((G - G[i]) ** 2, 1))[1:6].mean() for i in range(50)]))
+    # identical sets: every state's nearest neighbours (duplicates of it) have its ground truth
+    Z2 = np.repeat(rng.standard_normal((10, 4)), 6, axis=0)
+    G2 = np.repeat(rng.standard_normal((10, 2)), 6, axis=0)
+    assert probes.knn_mse(Z2, G2, k=5) == 0.0
+    # a representation that scrambles the states does worse than the ground truth
+    assert probes.knn_mse(rng.standard_normal((50, 3)), G) > probes.knn_mse(G, G)
+    with pytest.raises(ValueError, match="1 <= k < N"):
+        probes.knn_mse(G, G, k=50)
+
+
+def test_results_are_json_ready_and_flatten_to_scalars():
+    import json
+
+    G = _trajectory(100)
+    r = probes.probe(G[:, :2], G, names=["a", "b", "c", "const"])
+    json.dumps(r, allow_nan=False)
+    s = probes.scalars(r)
+    assert {"probe/r2", "probe/gtc", "probe/knn_mse", "probe/r2/a", "probe/gtc/c"} <= set(s)
+    assert "probe/r2/const" not in s and all(math.isfinite(v) for v in s.values())
+    text = probes.table({"z": r, "truth": probes.probe(G, G, names=["a", "b", "c", "const"])})
+    assert text.count("\n") == 3 and "R^2 const" in text
+
+
+def test_bad_inputs_are_refused():
+    G = _trajectory(100)
+    with pytest.raises(ValueError, match="100 states, ground truth 99"):
+        probes.probe(G, G[:99])
+    with pytest.raises(ValueError, match="NaN"):
+        probes.probe(np.full_like(G, np.nan), G)
+    with pytest.raises(ValueError, match="component names"):
+        probes.probe(G, G, names=["a"])
