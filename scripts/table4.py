@@ -10,8 +10,13 @@
 - Figure 4: the test-set prediction error of the SRL runs (XSRL's next-frame error, RAE's reconstruction error,
   both per-image SSE / n_stack) over training, and its final value per method. SRL runs are the directories under
   ``--srl`` holding ``config.json`` and ``summary.json``, plus the runs the transfer results name.
+- Probes and transfer: for every transfer run of a pretrained representation (XSRL, RAE), the probes of the
+  checkpoint it used (``xsrl_jax.probes``: held-out ridge R^2, GTC, KNN-MSE on the env's test set) next to its SAC
+  score, and per env the Spearman rank correlation between the probe R^2 and the score (does the probe predict the
+  transfer?). The probes come from the run's ``probes.json`` (``python -m xsrl_jax.evaluate``) for that epoch, else
+  from the trainer's per-epoch probe in its ``metrics.jsonl``, else (``--compute-probes``) are computed.
 
-Writes ``table4.md`` (what is printed), ``table4.json``, ``fig7_learning_curves.png`` and
+Writes ``table4.md`` (what is printed), ``table4.json`` (with ``probes``), ``fig7_learning_curves.png`` and
 ``fig4_prediction_error.png`` to ``--out``.
 """
 
@@ -82,6 +87,79 @@ def find_srl_runs(roots: list[str], results: list[dict]) -> list[dict]:
         curve = [(m["step"], m[key]) for m in read_metrics(d) if key in m]
         runs.append({"dir": d, "env": cfg["env"]["name"], "label": label, "final": final, "curve": curve})
     return runs
+
+
+def run_probe(run_dir: str, epoch: int | None, compute: bool = False) -> dict | None:
+    """The probes (``r2``, ``gtc``, ``knn_mse``, ``source``) of an SRL run's representation at ``epoch`` (None: the
+    last): from ``probes.json``, the trainer's ``metrics.jsonl``, or computed (``compute``); None if not found."""
+    path = os.path.join(run_dir, "probes.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            rep = json.load(f)
+        if epoch is None or int(rep["epoch"]) == int(epoch):
+            first = next(iter(rep["representations"].values()))
+            return {k: first[k] for k in ("r2", "gtc", "knn_mse")} | {"epoch": rep["epoch"], "source": "probes.json"}
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = json.load(f)
+    epoch_steps = int((cfg.get("algo") or cfg.get("rae") or {}).get("epoch_steps", 0))
+    rows = [m for m in read_metrics(run_dir) if "probe/r2" in m]
+    if epoch is not None:
+        rows = [m for m in rows if m["step"] == int(epoch) * epoch_steps]
+    if rows:
+        m = rows[-1]
+        return {"r2": m["probe/r2"], "gtc": m.get("probe/gtc"), "knn_mse": m.get("probe/knn_mse"),
+                "epoch": m["step"] // epoch_steps if epoch_steps else epoch, "source": "metrics.jsonl"}
+    if compute:
+        from xsrl_jax import evaluate
+
+        out = evaluate.evaluate_run(run_dir, epoch)
+        first = next(iter(out["probes"].values()))
+        return {k: first[k] for k in ("r2", "gtc", "knn_mse")} | {"epoch": out["epoch"], "source": "computed"}
+    return None
+
+
+def probes_vs_scores(results: list[dict], compute: bool = False) -> dict:
+    """Per transfer run of a pretrained representation: its SRL run's probes and its normalised score; per env the
+    Spearman correlation of probe R^2 and score over the runs that have both (None with fewer than 3)."""
+    from scipy.stats import spearmanr
+
+    rows = []
+    for r in results:
+        meta = r.get("repr_meta") or {}
+        d = meta.get("run_dir")
+        if not d or not os.path.exists(os.path.join(d, "config.json")):
+            continue
+        p = run_probe(d, meta.get("epoch"), compute)
+        rows.append({"env": r["env"], "label": r["label"], "seed": r.get("seed"), "transfer_dir": r["dir"],
+                     "srl_dir": d, "score": r["final_score_normalised"], "probe": p})
+    corr = {}
+    for env in sorted({x["env"] for x in rows}, key=lambda e: _order(ENV_ORDER, e)):
+        pts = [(x["probe"]["r2"], x["score"]) for x in rows if x["env"] == env and x["probe"]
+               and x["probe"]["r2"] is not None]
+        rho = None
+        if len(pts) >= 3 and len({p[0] for p in pts}) > 1 and len({p[1] for p in pts}) > 1:
+            rho = float(spearmanr([p[0] for p in pts], [p[1] for p in pts]).statistic)
+        corr[env] = {"n": len(pts), "spearman_r2_score": rho}
+    return {"rows": rows, "correlation": corr}
+
+
+def probes_markdown(pv: dict) -> str:
+    if not pv["rows"]:
+        return ""
+    fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = ["## Probes of the pretrained representations and their SAC score", "",
+             "ridge R^2 held out, GTC, KNN-MSE (k = 5) on the env's test set (`xsrl_jax.probes`); score normalised "
+             "as Table 4", "", "| env | representation | SRL run (epoch) | probe R^2 | GTC | KNN-MSE | transfer seed "
+             "| normalised score |", "|---|---|---|---|---|---|---|---|"]
+    for x in sorted(pv["rows"], key=lambda x: (_order(ENV_ORDER, x["env"]), _order(ROW_ORDER, x["label"]),
+                                              x["srl_dir"], str(x["seed"]))):
+        p = x["probe"] or {}
+        run = f"{os.path.basename(os.path.normpath(x['srl_dir']))} ({p.get('epoch', '?')})"
+        lines.append(f"| {x['env']} | {x['label']} | {run} | {fmt(p.get('r2'))} | {fmt(p.get('gtc'))} | "
+                     f"{fmt(p.get('knn_mse'))} | {x['seed']} | {x['score']:.3f} |")
+    lines += ["", "Spearman correlation of probe R^2 and normalised score, per env: " + ", ".join(
+        f"{e} {fmt(c['spearman_r2_score'])} (n={c['n']})" for e, c in pv["correlation"].items())]
+    return "\n".join(lines) + "\n"
 
 
 # -------------------------------------------------------------------------------------------------- stats
@@ -215,6 +293,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--srl", nargs="*", default=[], help="directories searched for XSRL / RAE runs (Figure 4)")
     ap.add_argument("--out", default="runs/table4")
     ap.add_argument("--reps", type=int, default=2000, help="bootstrap replications for the IQM CIs")
+    ap.add_argument("--compute-probes", action="store_true",
+                    help="compute the probes of SRL runs that have neither probes.json nor per-epoch probes")
     args = ap.parse_args(argv)
     results = find_results(args.runs)
     if not results:
@@ -222,7 +302,11 @@ def main(argv: list[str] | None = None) -> dict:
     srl = find_srl_runs(args.srl, results)
     tab = table(results, args.reps)
     os.makedirs(args.out, exist_ok=True)
+    pv = probes_vs_scores(results, args.compute_probes)
     text = markdown(tab, srl)
+    extra = probes_markdown(pv)
+    if extra:
+        text += "\n" + extra
     print(text)
     with open(os.path.join(args.out, "table4.md"), "w") as f:
         f.write(text)
@@ -231,7 +315,7 @@ def main(argv: list[str] | None = None) -> dict:
         plot_prediction_error(srl, os.path.join(args.out, "fig4_prediction_error.png"))
     report = {"table": tab, "runs": [{k: r[k] for k in ("dir", "env", "label", "seed", "final_score",
                                                         "final_score_normalised")} for r in results],
-              "srl": [{k: r[k] for k in ("dir", "env", "label", "final")} for r in srl]}
+              "srl": [{k: r[k] for k in ("dir", "env", "label", "final")} for r in srl], "probes": pv}
     with open(os.path.join(args.out, "table4.json"), "w") as f:
         json.dump(report, f, indent=1)
     return report

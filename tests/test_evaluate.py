@@ -43,3 +43,40 @@ def test_runs_started_together_make_the_test_set_once(tmp_path, monkeypatch):
     os.replace(tmp_path / "testsets" / "testset_pendulum.npz", tmp_path / "testsets" / "testset_cheetah.npz")
     with pytest.raises(ValueError, match="not a test set of 'cheetah'"):
         evaluate.load_or_make_testset("cheetah", str(tmp_path / "testsets"))
+
+
+def test_xsrl_states_follow_phi_as_training_runs_it():
+    """Row 0 is the reset state phi(o_0, 0, 0), row t+1 = phi(o_t, s_t, a_t) (spec 3.1, 6.3); the codes of an
+    encoder are its output on each observation."""
+    import jax
+    import jax.numpy as jnp
+
+    from xsrl_jax import xsrl
+
+    cfg = xsrl.XSRLConfig(num_envs=2, pi_batch_size=8, min_pi_update=32, epoch_steps=64)
+    spec = xsrl.Spec(n_stack=3, action_dim=1)
+    nets = xsrl.make_nets(cfg, spec)
+    rng = np.random.default_rng(0)
+    obs = jnp.asarray(rng.integers(0, 256, (5, 9, 64, 64), dtype=np.uint8))
+    acts = jnp.asarray(rng.uniform(-1, 1, (4, 1)).astype(np.float32))
+
+    @jax.jit
+    def both(key):
+        k = jax.random.split(key, 3)  # phi only: the three networks of xsrl.init
+        phi = {"alpha": nets.alpha.init(k[0], jnp.zeros((1, 64, 64, 9))),
+               "beta": nets.beta.init(k[1], jnp.zeros((1, 21))), "gamma": nets.gamma.init(k[2], jnp.zeros((1, 51)))}
+        o = xsrl.pixels_to_input(obs)
+        s = xsrl.phi_apply(nets, phi, o[:1], jnp.zeros((1, 20)), jnp.zeros((1, 1)))
+        want = [s[0]]
+        for t in range(4):
+            s = xsrl.phi_apply(nets, phi, o[t:t + 1], s, acts[t:t + 1])
+            want.append(s[0])
+        codes = evaluate.encoder_codes(nets.alpha, phi["alpha"], obs)
+        return evaluate.xsrl_states(nets, cfg, phi, obs, acts), jnp.stack(want), codes, nets.alpha.apply(phi["alpha"], o)
+
+    states, want, codes, alpha = both(jax.random.PRNGKey(0))
+    assert states.shape == (5, 20)
+    np.testing.assert_allclose(states, want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(codes, alpha, rtol=1e-6)
+    assert evaluate.measure_names({"env": np.asarray("pendulum"), "measures": np.zeros((3, 5))})[2] == "cos_theta"
+    assert evaluate.measure_names({"env": np.asarray("other"), "measures": np.zeros((3, 2))}) == ["0", "1"]

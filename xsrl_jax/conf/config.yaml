@@ -20,6 +20,7 @@ early_stopping:            # spec 3.7
   min_epochs: 80
   rel_tol: 1.0e-4
 eval_every: 1              # test-set next-frame error every N epochs
+probe_every: 1             # test-set probes of the representation (ridge R^2, GTC, KNN-MSE) every N epochs (0: never)
 recon_every: 1             # reconstruction image every N epochs
 video_every: 10            # video of the discovery policy every N epochs (0: never)
 video_steps: 100

@@ -30,6 +30,7 @@ early_stopping:            # as XSRL (spec 3.7)
   min_epochs: 80
   rel_tol: 1.0e-4
 eval_every: 1              # test-set reconstruction error every N epochs
+probe_every: 1             # test-set probes of the representation (ridge R^2, GTC, KNN-MSE) every N epochs (0: never)
 recon_every: 1
 tensorboard: true
 progress: true
