@@ -70,7 +70,7 @@ def references(env: str, args, seeds: list[int], num_envs: int) -> dict:
     xcfg = train.algo_config(cfg["algo"], num_envs)
     progs = train.programs(cfg["env"], xcfg)
     spec = xsrl.Spec(progs.venv.config.n_stack, progs.venv.action_size, progs.venv.config.image_size)
-    ts = evaluate.load_or_make_testset(env, args.testsets, dict(cfg["env"].get("options") or {}))
+    ts = evaluate.load_or_make_probeset(env, args.testsets, dict(cfg["env"].get("options") or {}))
     rand, untrained = [], []
     for s in seeds:
         key = jax.random.PRNGKey(s)

@@ -15,7 +15,7 @@ from xsrl_jax import evaluate
 def test_runs_started_together_make_the_test_set_once(tmp_path, monkeypatch):
     calls = []
 
-    def slow_make(name, options=None):
+    def slow_make(name, options=None, seed=evaluate.TESTSET_SEED):
         calls.append(name)
         time.sleep(0.5)  # long enough for the other runs to find the file missing and wait for it
         return {"observations": np.full((3, 9, 64, 64), len(calls), np.uint8), "actions": np.zeros((2, 1), np.float32),
@@ -72,7 +72,8 @@ def test_xsrl_states_follow_phi_as_training_runs_it():
             s = xsrl.phi_apply(nets, phi, o[t:t + 1], s, acts[t:t + 1])
             want.append(s[0])
         codes = evaluate.encoder_codes(nets.alpha, phi["alpha"], obs)
-        return evaluate.xsrl_states(nets, cfg, phi, obs, acts), jnp.stack(want), codes, nets.alpha.apply(phi["alpha"], o)
+        states = evaluate.xsrl_states(nets, cfg, phi, obs, acts)
+        return states, jnp.stack(want), codes, nets.alpha.apply(phi["alpha"], o)
 
     states, want, codes, alpha = both(jax.random.PRNGKey(0))
     assert states.shape == (5, 20)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
 
+import jax
 import numpy as np
 import pytest
 
@@ -19,16 +22,28 @@ def _trajectory(n: int = 200, seed: int = 0) -> np.ndarray:
 
 def test_split_holds_out_whole_blocks_with_a_gap():
     train, test, groups = probes.split(100)
-    assert not set(train) & set(test) and len(test) == 30
-    # the test part is 3 contiguous blocks of 10; no train state lies within GAP steps of a test state
-    assert [list(test[i:i + 10]) for i in (0, 10, 20)] == [list(range(10, 20)), list(range(40, 50)),
-                                                            list(range(70, 80))]
+    L = 100 // probes.BLOCKS
+    assert not set(train) & set(test) and len(test) == L * len(probes.TEST_BLOCKS)
+    # the test part is whole contiguous blocks; no train state lies within GAP steps of a test state
+    assert sorted(test) == [b * L + i for b in probes.TEST_BLOCKS for i in range(L)]
     assert np.min(np.abs(train[:, None] - test[None, :])) == probes.GAP + 1
-    assert set(groups) == {0, 2, 3, 5, 6, 8, 9}
-    with pytest.raises(ValueError, match="at least 20 states"):
+    assert set(groups) == set(range(probes.BLOCKS)) - set(probes.TEST_BLOCKS)
+    with pytest.raises(ValueError, match="at least 40 states"):
         probes.split(10)
     with pytest.raises(ValueError, match="test blocks"):
-        probes.split(100, test_blocks=(12,))
+        probes.split(100, test_blocks=(22,))
+
+
+def test_split_by_rollout_holds_out_whole_rollouts():
+    rollout = np.repeat(np.arange(6), 10)
+    train, test, groups = probes.split_rollouts(rollout)
+    assert set(rollout[test]) == {1, 4} and set(groups) == {0, 2, 3, 5} and len(train) + len(test) == 60
+    with pytest.raises(ValueError, match="at least 3 rollouts"):
+        probes.split_rollouts(np.repeat(np.arange(2), 10))
+    # probe() splits by rollout when given several, by blocks otherwise
+    G = _trajectory(60)
+    assert probes.probe(G, G, rollout=rollout)["split"] == {"by": "rollout", "train": 40, "test": 20}
+    assert probes.probe(G, G)["split"]["by"] == "block"
 
 
 def test_the_ground_truth_itself_and_a_linear_map_of_it_are_perfect():
@@ -105,3 +120,29 @@ def test_bad_inputs_are_refused():
         probes.probe(np.full_like(G, np.nan), G)
     with pytest.raises(ValueError, match="component names"):
         probes.probe(G, G, names=["a"])
+
+
+# ------------------------------------------------------------------------------------- the learning test (CPU)
+TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
+LEARN = ["preset=quick", f"max_epochs={LEARN_EPOCHS}", "video_every=0", "recon_every=0", "tensorboard=false",
+         "progress=false", "early_stopping.enabled=false"]
+
+
+def _config(run_dir, overrides):
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
+        cfg = compose("config", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory):
+    """The learning test's XSRL run on the pendulum (the quick preset's networks and schedules, trained longer)."""
+    from xsrl_jax import train
+
+    run_dir = str(tmp_path_factory.mktemp("learn") / "pendulum_xsrl_s0")
+    cfg = _config(run_dir, LEARN)
+    train.run(cfg)
+    return run_dir, cfg

@@ -110,10 +110,13 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
             "measures": np.stack(meas).astype(np.float32), "env": np.asarray(name), "seed": np.asarray(seed)}
 
 
-def load_or_make_testset(name: str, directory: str, options: dict | None = None) -> dict[str, np.ndarray]:
-    """Loads ``directory/testset_{name}.npz`` (made and saved first if missing)."""
+def load_or_make_testset(name: str, directory: str, options: dict | None = None,
+                         seed: int = TESTSET_SEED) -> dict[str, np.ndarray]:
+    """Loads ``directory/testset_{name}.npz`` (made and saved first if missing); another ``seed``: its
+    ``_seed{seed}`` file."""
     options = {k: v for k, v in (options or {}).items() if k not in NOT_IN_TESTSET}
     tag = "" if not options else "_" + "_".join(f"{k}{v}" for k, v in sorted(options.items()))
+    tag += "" if seed == TESTSET_SEED else f"_seed{seed}"
     path = os.path.join(directory, f"testset_{name}{tag}.npz")
     if not os.path.exists(path):
         os.makedirs(directory, exist_ok=True)
@@ -122,7 +125,7 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None)
         with open(path + ".lock", "a") as lock:  # closing it releases the lock
             fcntl.flock(lock, fcntl.LOCK_EX)
             if not os.path.exists(path):
-                data = make_testset(name, options)
+                data = make_testset(name, options, seed=seed)
                 tmp = f"{path}.{os.getpid()}.tmp.npz"
                 np.savez_compressed(tmp, **data)
                 os.replace(tmp, path)
@@ -132,6 +135,20 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None)
         raise ValueError(f"{path} is not a test set of {name!r} (env {data['env']}, observations "
                          f"{data['observations'].shape}); delete it to regenerate")
     return data
+
+
+PROBE_ROLLOUTS = {"pendulum": 6}  # the probe set's rollouts where the script starts from a random state (others: 1)
+
+
+def load_or_make_probeset(name: str, directory: str, options: dict | None = None) -> dict[str, np.ndarray]:
+    """The states the probes see: the test trajectory and, where the env's script starts from a random state
+    (``PROBE_ROLLOUTS``: the pendulum's task-mode start), more trajectories of the script from the next seeds, each
+    a test-set file of its own. Stacked: ``observations: uint8[R, N+1, C, H, W]``, ``actions: [R, N, A]``,
+    ``measures: [R, N+1, D]``; ``env``."""
+    sets = [load_or_make_testset(name, directory, options, seed=TESTSET_SEED + r)
+            for r in range(PROBE_ROLLOUTS.get(name, 1))]
+    out = {k: np.stack([d[k] for d in sets]) for k in ("observations", "actions", "measures")}
+    return {**out, "env": sets[0]["env"]}
 
 
 def jit_on_testset(fn: Callable, testset: dict, keys: tuple[str, ...] = ("observations", "actions")) -> Callable:
@@ -173,7 +190,7 @@ def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array
 # ---------------------------------------------------------------------------------------- probes (xsrl_jax.probes)
 def measure_names(testset: dict) -> list[str]:
     """The names of the test set's ground-truth components (indices where the env has none listed)."""
-    k = testset["measures"].shape[1]
+    k = testset["measures"].shape[-1]
     names = MEASURES.get(str(testset["env"]), ())
     return list(names) if len(names) == k else [str(i) for i in range(k)]
 
@@ -218,55 +235,70 @@ def _codes_jit(encoder) -> Callable:
     return jax.jit(lambda params, obs: encoder_codes(encoder, params, obs))
 
 
-def probe_xsrl(cfg, spec, phi, testset: dict) -> dict:
-    """:func:`xsrl_jax.probes.probe` of XSRL's state (``phi`` of config ``cfg``, ``spec``) on the test set."""
+def _probe(Z: np.ndarray, probeset: dict) -> dict:
     from xsrl_jax import probes
 
-    Z = _xsrl_states_jit(cfg, spec)(phi, jnp.asarray(testset["observations"]), jnp.asarray(testset["actions"]))
-    return probes.probe(np.asarray(Z), testset["measures"], measure_names(testset))
+    R, n = probeset["measures"].shape[:2]
+    G = probeset["measures"].reshape(R * n, -1)
+    return probes.probe(np.asarray(Z).reshape(R * n, -1), G, measure_names(probeset),
+                        rollout=np.repeat(np.arange(R), n))
 
 
-def probe_encoder(encoder, params, testset: dict) -> dict:
-    """:func:`xsrl_jax.probes.probe` of a feed-forward encoder's code on the test set."""
-    from xsrl_jax import probes
+def probe_xsrl(cfg, spec, phi, probeset: dict) -> dict:
+    """:func:`xsrl_jax.probes.probe` of XSRL's state (``phi`` of config ``cfg``, ``spec``) on a probe set
+    (:func:`load_or_make_probeset`), phi run over each of its rollouts."""
+    f = _xsrl_states_jit(cfg, spec)
+    obs, acts = probeset["observations"], probeset["actions"]
+    return _probe(np.stack([np.asarray(f(phi, jnp.asarray(o), jnp.asarray(a))) for o, a in zip(obs, acts)]),
+                  probeset)
 
-    Z = _codes_jit(encoder)(params, jnp.asarray(testset["observations"]))
-    return probes.probe(np.asarray(Z), testset["measures"], measure_names(testset))
+
+def probe_encoder(encoder, params, probeset: dict) -> dict:
+    """:func:`xsrl_jax.probes.probe` of a feed-forward encoder's code on a probe set."""
+    f = _codes_jit(encoder)
+    return _probe(np.stack([np.asarray(f(params, jnp.asarray(o))) for o in probeset["observations"]]), probeset)
 
 
-def probe_references(testset: dict, env, state_dim: int, key: jax.Array | None = None) -> dict[str, dict]:
+def probe_references(probeset: dict, env, state_dim: int, key: jax.Array | None = None) -> dict[str, dict]:
     """The reference rows of a probe table: the ground truth itself (the ceiling), open-loop time (the decision
-    index, the floor) and a random network (``xsrl_jax.transfer.random_network_repr`` of ``env``, frozen random
-    weights, output ``state_dim``)."""
-    from xsrl_jax import probes, transfer
+    index in the rollout, the floor) and a random network (``xsrl_jax.transfer.random_network_repr`` of ``env``,
+    frozen random weights, output ``state_dim``)."""
+    from xsrl_jax import transfer
 
-    G, names = testset["measures"], measure_names(testset)
     rep = transfer.random_network_repr(env, state_dim, key=key)
-    codes = jax.jit(jax.vmap(lambda p: rep.reset(rep.frozen, {"pixels": p}, None)[0]))
-    return {"random network": probes.probe(np.asarray(codes(jnp.asarray(testset["observations"]))), G, names),
-            "ground truth": probes.probe(G, G, names),
-            "open-loop": probes.probe(np.arange(len(G), dtype=np.float64)[:, None], G, names)}
+    codes = jax.jit(lambda frozen, obs: jax.vmap(lambda p: rep.reset(frozen, {"pixels": p}, None)[0])(obs))
+    # the weights an argument, not constants for XLA to fold
+    Z = np.stack([np.asarray(codes(rep.frozen, jnp.asarray(o))) for o in probeset["observations"]])
+    R, n = probeset["measures"].shape[:2]
+    t = np.tile(np.arange(n, dtype=np.float64), (R, 1))[..., None]
+    return {"random network": _probe(Z, probeset), "ground truth": _probe(probeset["measures"], probeset),
+            "open-loop": _probe(t, probeset)}
 
 
-def epoch_probes(cfg: dict, epoch: int, xcfg, spec, phi, testset: dict) -> dict[str, float]:
-    """The trainer's per-epoch probe of XSRL's state (``probe/r2``, ``probe/gtc``, ``probe/knn_mse``,
-    ``probe/r2/<component>``, ``probe/gtc/<component>``) every ``cfg['probe_every']`` epochs (0: never)."""
+def _probeset_of(cfg: dict, name: str, options: dict) -> dict:
+    return load_or_make_probeset(name, cfg.get("testset_dir", "runs/testsets"), options)
+
+
+def epoch_probes(cfg: dict, epoch: int, xcfg, spec, phi, name: str, options: dict) -> dict[str, float]:
+    """The trainer's per-epoch probe of XSRL's state on the probe set of test set ``name`` (``probe/r2``,
+    ``probe/gtc``, ``probe/knn_mse``, ``probe/r2/<component>``, ``probe/gtc/<component>``) every
+    ``cfg['probe_every']`` epochs (0: never)."""
     from xsrl_jax import probes
 
     every = int(cfg.get("probe_every", 1) or 0)
     if not every or epoch % every:
         return {}
-    return probes.scalars(probe_xsrl(xcfg, spec, phi, testset))
+    return probes.scalars(probe_xsrl(xcfg, spec, phi, _probeset_of(cfg, name, options)))
 
 
-def epoch_probes_encoder(cfg: dict, epoch: int, encoder, params, testset: dict) -> dict[str, float]:
+def epoch_probes_encoder(cfg: dict, epoch: int, encoder, params, name: str, options: dict) -> dict[str, float]:
     """As :func:`epoch_probes` for a feed-forward encoder (RAE)."""
     from xsrl_jax import probes
 
     every = int(cfg.get("probe_every", 1) or 0)
     if not every or epoch % every:
         return {}
-    return probes.scalars(probe_encoder(encoder, params, testset))
+    return probes.scalars(probe_encoder(encoder, params, _probeset_of(cfg, name, options)))
 
 
 def _read_config(run_dir: str) -> dict:
@@ -326,9 +358,9 @@ def _evaluate_xsrl(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, di
     out = {"run_dir": run_dir, "epoch": int(meta["epoch"]), "test_next_frame_error": float(err),
            "transitions": int(testset["actions"].shape[0] - 1), "testset": ts_name}
     untrained = jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))[0].phi
-    reps = {transfer.LABELS.get(xcfg.algo, xcfg.algo): probe_xsrl(xcfg, spec, carry.xsrl.phi, testset),
-            "untrained phi": probe_xsrl(xcfg, spec, untrained, testset),
-            **probe_references(testset, pixel_env, xcfg.state_dim)}
+    ps = _probeset_of(cfg, ts_name, ts_options)
+    reps = {transfer.LABELS.get(xcfg.algo, xcfg.algo): probe_xsrl(xcfg, spec, carry.xsrl.phi, ps),
+            "untrained phi": probe_xsrl(xcfg, spec, untrained, ps), **probe_references(ps, pixel_env, xcfg.state_dim)}
     return out, reps
 
 
@@ -338,11 +370,11 @@ def _evaluate_rae(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, dic
     name, options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
     env = envs_mjx.make(name, mode="srl", check_actions=False, **options)
     loaded = rae.load_encoder(run_dir, env, epoch=epoch)
-    testset = load_or_make_testset(name, cfg.get("testset_dir", "runs/testsets"), options)
+    ps = _probeset_of(cfg, name, options)
     out = {"run_dir": run_dir, "epoch": loaded["epoch"], "testset": name}
     label = transfer.LABELS["rae_explor" if loaded["explor"] else "rae"]
-    reps = {label: probe_encoder(loaded["encoder"], loaded["params"], testset),
-            **probe_references(testset, env, loaded["state_dim"])}
+    reps = {label: probe_encoder(loaded["encoder"], loaded["params"], ps),
+            **probe_references(ps, env, loaded["state_dim"])}
     return out, reps
 
 
@@ -358,8 +390,9 @@ def main(argv: list[str] | None = None) -> None:
     reps = out.pop("probes")
     print(json.dumps(out, indent=1))
     split = next(iter(reps.values()))["split"]
-    print(f"\nprobes on the {out['testset']} test set (ridge R^2 held out: {split['test']} test / {split['train']} "
-          f"train states; GTC; KNN-MSE k={probes.KNN_K}) -> {os.path.join(args['run_dir'], 'probes.json')}")
+    print(f"\nprobes on the {out['testset']} probe set (ridge R^2 held out by {split['by']}: {split['test']} test / "
+          f"{split['train']} train states; GTC; KNN-MSE k={probes.KNN_K}) -> "
+          f"{os.path.join(args['run_dir'], 'probes.json')}")
     print(probes.table(reps))
 
 

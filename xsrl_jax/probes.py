@@ -3,9 +3,12 @@
 A representation ``Z: [N, d]`` of the ``N`` states of a test set is compared with their ground truth ``G: [N, k]``:
 
 - **ridge R^2** (held out): a ridge regression from standardised ``Z`` to standardised ``G``, fitted on the train part
-  of a fixed split (:func:`split`), scored on the test part: ``R^2 = 1 - SSE / SST`` per component (SST around the
-  test part's mean, as ``sklearn.metrics.r2_score``), overall = the mean over the components. The ridge strength is
-  chosen per component from :data:`ALPHAS` by leave-one-block-out cross-validation on the train part.
+  of a fixed split (by rollout, :func:`split_rollouts`, where the states come from several rollouts; else by
+  contiguous blocks of the one trajectory, :func:`split`), scored on the test part: ``R^2 = 1 - SSE / SST`` per
+  component (SST around the test part's mean, as ``sklearn.metrics.r2_score``), overall = the mean over the
+  components. The ridge strength is
+  chosen per component from :data:`ALPHAS` by leave-one-rollout-out (or leave-one-block-out) cross-validation on the
+  train part.
 - **GTC** (ground-truth correlation, S-RL Toolbox, Raffin et al. 2019): per ground-truth component, the largest
   absolute Pearson correlation with any representation component, over all ``N`` states; ``gtc_mean`` their mean.
 - **KNN-MSE** (Lesort et al. 2017, S-RL Toolbox): for each state its ``k = 5`` nearest neighbours in representation
@@ -24,9 +27,10 @@ from typing import Sequence
 import numpy as np
 
 ALPHAS = tuple(10.0 ** np.arange(-3, 5))  # ridge strengths tried (on standardised features and targets)
-BLOCKS = 10  # the trajectory is cut into this many contiguous blocks ...
-TEST_BLOCKS = (1, 4, 7)  # ... these are held out (30 %): interpolation between seen parts, start and end trained on
-GAP = 2  # steps of the train part next to a test block that are dropped (neighbouring steps are nearly equal)
+BLOCKS = 20  # one trajectory: cut into this many contiguous blocks ...
+TEST_BLOCKS = (1, 5, 9, 13, 17)  # ... these are held out (25 %), spread over the whole trajectory
+GAP = 1  # steps of the train part next to a test block that are dropped (neighbouring steps are nearly equal)
+TEST_EVERY = 3  # by rollout: rollouts 1, 4, 7, ... are held out (a third)
 KNN_K = 5  # S-RL Toolbox
 CONSTANT = 1e-10
 
@@ -48,6 +52,18 @@ def split(n: int, blocks: int = BLOCKS, test_blocks: Sequence[int] = TEST_BLOCKS
         near[max(0, i - gap):i + gap + 1] = True
     train = np.flatnonzero(~is_test & ~near)
     return train, np.flatnonzero(is_test), block[train]
+
+
+def split_rollouts(rollout: np.ndarray, every: int = TEST_EVERY):
+    """The fixed train/test split of states from several rollouts (``rollout``: int[N], the rollout of each state):
+    rollouts ``1, 1 + every, 1 + 2 every, ...`` are held out whole. Returns (train, test, rollout of each train
+    index)."""
+    ids = np.unique(rollout)
+    if ids.size < 3:
+        raise ValueError(f"a split by rollout needs at least 3 rollouts, got {ids.size}")
+    is_test = np.isin(rollout, ids[1::every])
+    train = np.flatnonzero(~is_test)
+    return train, np.flatnonzero(is_test), np.asarray(rollout)[train]
 
 
 def _standardise(x: np.ndarray, ref: np.ndarray):
@@ -116,8 +132,10 @@ def knn_mse(Z: np.ndarray, G: np.ndarray, k: int = KNN_K) -> float:
     return float(np.mean(np.sum((G[nn] - G[:, None, :]) ** 2, -1)))
 
 
-def probe(Z: np.ndarray, G: np.ndarray, names: Sequence[str] | None = None, split_args: dict | None = None) -> dict:
-    """All three probes of ``Z: [N, d]`` against ``G: [N, k]`` (rows: the states of one trajectory in order).
+def probe(Z: np.ndarray, G: np.ndarray, names: Sequence[str] | None = None, rollout: np.ndarray | None = None,
+          split_args: dict | None = None) -> dict:
+    """All three probes of ``Z: [N, d]`` against ``G: [N, k]``; rows: the states of the rollouts in order,
+    ``rollout: int[N]`` the rollout of each (None: all of one trajectory). ``split_args``: of :func:`split`.
 
     Returns a JSON-ready dict: ``r2`` (overall), ``gtc`` (mean), ``knn_mse``, ``components`` (per ground-truth
     component: ``r2``, ``gtc``, ``alpha``), ``dim``, ``split``."""
@@ -130,13 +148,15 @@ def probe(Z: np.ndarray, G: np.ndarray, names: Sequence[str] | None = None, spli
     names = list(names) if names is not None else [str(i) for i in range(G.shape[1])]
     if len(names) != G.shape[1]:
         raise ValueError(f"{len(names)} component names for {G.shape[1]} ground-truth components")
-    train, test, groups = split(len(Z), **(split_args or {}))
+    multi = rollout is not None and np.unique(rollout).size > 1
+    train, test, groups = split_rollouts(np.asarray(rollout)) if multi else split(len(Z), **(split_args or {}))
     r = ridge_r2(Z, G, train, test, groups)
     g = gtc(Z, G)
     comps = {n: {"r2": _num(r["r2"][i]), "gtc": _num(g[i]), "alpha": float(r["alpha"][i])}
              for i, n in enumerate(names)}
     return {"r2": _num(r["r2_mean"]), "gtc": _num(_nanmean(g)), "knn_mse": knn_mse(Z, G), "dim": int(Z.shape[1]),
-            "components": comps, "split": {"train": int(train.size), "test": int(test.size)}}
+            "components": comps,
+            "split": {"by": "rollout" if multi else "block", "train": int(train.size), "test": int(test.size)}}
 
 
 def scalars(result: dict, prefix: str = "probe/") -> dict[str, float]:

@@ -347,7 +347,8 @@ def run(cfg: dict) -> dict:
                        "steps_per_s": steps_per_epoch / dt}
             if cfg.get("eval_every", 1) and epoch % int(cfg["eval_every"]) == 0:
                 scalars["test/reconstruction_error"] = float(eval_fn(carry.rae.enc, carry.rae.dec))
-            scalars.update(evaluate.epoch_probes_encoder(cfg, epoch, nets.encoder, carry.rae.enc, testset))
+            scalars.update(evaluate.epoch_probes_encoder(cfg, epoch, nets.encoder, carry.rae.enc, env_name,
+                                                            dict(cfg["env"].get("options") or {})))
             if es["enabled"]:
                 stop = stopper.update(scalars["train/loss"])
             else:

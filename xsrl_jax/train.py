@@ -262,7 +262,7 @@ def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict
             scalars["agent_steps_per_s"] = steps_per_epoch * num_envs / dt
             if cfg.get("eval_every", 1) and epoch % int(cfg["eval_every"]) == 0:
                 scalars["test/next_frame_error"] = float(eval_fn(carry.xsrl.phi, carry.xsrl.omega))
-            scalars.update(evaluate.epoch_probes(cfg, epoch, xcfg, spec, carry.xsrl.phi, testset))
+            scalars.update(evaluate.epoch_probes(cfg, epoch, xcfg, spec, carry.xsrl.phi, ts_name, ts_options))
             stop = cfg["early_stopping"]["enabled"] and stopper.update(scalars["train/loss_next_obs"])
             if not cfg["early_stopping"]["enabled"]:
                 stopper.history.append(scalars["train/loss_next_obs"])
