@@ -124,6 +124,7 @@ def test_bad_inputs_are_refused():
 
 # ------------------------------------------------------------------------------------- the learning test (CPU)
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
+LEARN_EPOCHS = 4
 LEARN = ["preset=quick", f"max_epochs={LEARN_EPOCHS}", "video_every=0", "recon_every=0", "tensorboard=false",
          "progress=false", "early_stopping.enabled=false"]
 
@@ -146,3 +147,22 @@ def learned(tmp_path_factory):
     cfg = _config(run_dir, LEARN)
     train.run(cfg)
     return run_dir, cfg
+
+
+def test_evaluate_prints_and_writes_the_probes_of_a_run(learned):
+    """``evaluate`` on the learned run: probes.json with the run's state, the untrained phi and the references; the
+    ground truth is the ceiling; the state's row is the trainer's last per-epoch probe."""
+    from xsrl_jax import evaluate
+    from xsrl_jax.logging import read_metrics
+
+    run_dir, cfg = learned
+    out = evaluate.evaluate_run(run_dir)
+    rep = json.load(open(os.path.join(run_dir, "probes.json")))
+    assert list(rep["representations"]) == ["XSRL", "untrained phi", "random network", "ground truth", "open-loop"]
+    assert rep["split"]["by"] == "rollout" and rep["components"] == list(evaluate.MEASURES["pendulum"])
+    truth = rep["representations"]["ground truth"]
+    assert truth["r2"] > 0.999 and truth["gtc"] == pytest.approx(1.0)
+    last = [m for m in read_metrics(run_dir) if "probe/r2" in m][-1]
+    assert rep["representations"]["XSRL"]["r2"] == pytest.approx(last["probe/r2"], abs=1e-6)
+    assert set(probes.scalars(rep["representations"]["XSRL"])) <= set(last)
+    assert out["epoch"] == LEARN_EPOCHS and os.path.exists(os.path.join(run_dir, "eval.json"))
