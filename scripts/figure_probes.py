@@ -46,7 +46,7 @@ def run_config(method: str, env: str, seed: int, args, run_dir: str) -> dict:
         return _compose("xsrl_jax.conf_transfer", "rae", common + [f"rae.epoch_steps={args.epoch_steps}"])
     return _compose("xsrl_jax.conf", "config", common + [
         f"algo={method}", f"algo.epoch_steps={args.epoch_steps}", f"algo.min_pi_update={args.epoch_steps // 2}",
-        f"algo.pi_batch_size={2 * args.num_envs}", "video_every=0"])
+        f"algo.pi_batch_size={4 * args.num_envs}", "video_every=0"])
 
 
 def train_one(method: str, cfg: dict) -> float:

@@ -122,6 +122,39 @@ def test_bad_inputs_are_refused():
         probes.probe(G, G, names=["a"])
 
 
+def test_table4_reports_the_probes_next_to_the_sac_scores(tmp_path):
+    """scripts/table4.py: each transfer run of a pretrained representation gets its SRL run's probe at the epoch it
+    used (probes.json, else the trainer's metrics.jsonl), and per env the Spearman correlation with the score."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("table4", os.path.join(os.path.dirname(__file__), "..", "scripts",
+                                                                         "table4.py"))
+    table4 = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table4)
+    results = []
+    for i, r2 in enumerate([0.1, 0.3, 0.2]):
+        d = tmp_path / f"srl{i}"
+        d.mkdir()
+        (d / "config.json").write_text(json.dumps({"algo": {"name": "xsrl", "epoch_steps": 64},
+                                                   "env": {"name": "pendulum"}}))
+        rows = [{"step": 64, "probe/r2": r2 - 0.05, "probe/gtc": 0.5, "probe/knn_mse": 3.0},
+                {"step": 128, "probe/r2": r2, "probe/gtc": 0.6, "probe/knn_mse": 2.0}]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(m) + "\n" for m in rows))
+        results.append({"env": "pendulum", "label": "XSRL", "seed": 0, "dir": str(tmp_path / f"t{i}"),
+                        "final_score_normalised": r2 * 2, "repr_meta": {"run_dir": str(d), "epoch": 2}})
+    (tmp_path / "srl0" / "probes.json").write_text(json.dumps(
+        {"epoch": 2, "representations": {"XSRL": {"r2": 0.1, "gtc": 0.7, "knn_mse": 1.0}}}))
+    pv = table4.probes_vs_scores(results)
+    assert [x["probe"]["source"] for x in pv["rows"]] == ["probes.json", "metrics.jsonl", "metrics.jsonl"]
+    assert [x["probe"]["r2"] for x in pv["rows"]] == [0.1, 0.3, 0.2] and pv["rows"][0]["probe"]["gtc"] == 0.7
+    assert pv["correlation"]["pendulum"] == {"n": 3, "spearman_r2_score": pytest.approx(1.0)}
+    text = table4.probes_markdown(pv)
+    assert "| pendulum | XSRL | srl1 (2) | 0.300 | 0.600 | 2.000 | 0 | 0.600 |" in text
+    # an epoch that was neither probed nor saved in probes.json has no probe (without --compute-probes)
+    results[1]["repr_meta"]["epoch"] = 7
+    assert table4.probes_vs_scores(results)["rows"][1]["probe"] is None
+
+
 # ------------------------------------------------------------------------------------- the learning test (CPU)
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
 LEARN_EPOCHS = 4
