@@ -50,10 +50,16 @@ def run_config(method: str, env: str, seed: int, args, run_dir: str) -> dict:
 
 
 def train_one(method: str, cfg: dict) -> float:
-    """Trains (or reuses a finished run); returns its wall time in seconds (None if reused)."""
-    if os.path.exists(os.path.join(cfg["run_dir"], "summary.json")):
-        return None
+    """Trains (or reuses a run with summary.json or ``max_epochs`` probed epochs); returns its wall time in seconds
+    (None if reused)."""
     from xsrl_jax import rae, train
+    from xsrl_jax.logging import read_metrics
+
+    done = os.path.exists(os.path.join(cfg["run_dir"], "summary.json")) or (
+        os.path.exists(os.path.join(cfg["run_dir"], "metrics.jsonl"))
+        and sum("probe/r2" in m for m in read_metrics(cfg["run_dir"])) >= int(cfg["max_epochs"]))
+    if done:
+        return None
 
     t0 = time.perf_counter()
     (rae.run if method == "rae" else train.run)(cfg)
@@ -152,7 +158,7 @@ def main(argv: list[str] | None = None) -> dict:
                 cfg = run_config(method, env, seed, args, run_dir)
                 wall = train_one(method, cfg)
                 rows = [m for m in read_metrics(run_dir) if "probe/r2" in m]
-                curve = [(m["step"], m["probe/r2"], m.get(ERROR_KEY[method])) for m in rows]
+                curve = [(m["step"], m["probe/r2"], m.get(ERROR_KEY[method])) for m in rows][:args.epochs]
                 report["runs"].append({"env": env, "method": method, "seed": seed, "run_dir": run_dir,
                                        "wall_s": wall, "curve": curve})
                 print(f"{env} {method} seed {seed}: {len(curve)} epochs, wall {wall and round(wall)} s, "

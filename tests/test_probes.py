@@ -158,6 +158,7 @@ def test_table4_reports_the_probes_next_to_the_sac_scores(tmp_path):
 # ------------------------------------------------------------------------------------- the learning test (CPU)
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
 LEARN_EPOCHS = 4
+MARGIN_UNTRAINED = 0.03
 LEARN = ["preset=quick", f"max_epochs={LEARN_EPOCHS}", "video_every=0", "recon_every=0", "tensorboard=false",
          "progress=false", "early_stopping.enabled=false"]
 
@@ -199,3 +200,19 @@ def test_evaluate_prints_and_writes_the_probes_of_a_run(learned):
     assert rep["representations"]["XSRL"]["r2"] == pytest.approx(last["probe/r2"], abs=1e-6)
     assert set(probes.scalars(rep["representations"]["XSRL"])) <= set(last)
     assert out["epoch"] == LEARN_EPOCHS and os.path.exists(os.path.join(run_dir, "eval.json"))
+
+
+def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
+    """The learning test. MEASURED_DOCSTRING"""
+    from xsrl_jax import evaluate, train, xsrl
+    from xsrl_jax.logging import read_metrics
+
+    run_dir, cfg = learned
+    curve = [m["probe/r2"] for m in read_metrics(run_dir) if "probe/r2" in m]
+    assert len(curve) == LEARN_EPOCHS and all(math.isfinite(v) for v in curve)
+    xcfg = train.algo_config(cfg["algo"], int(cfg["num_envs"]))
+    progs = train.programs(cfg["env"], xcfg)
+    spec = xsrl.Spec(progs.venv.config.n_stack, progs.venv.action_size, progs.venv.config.image_size)
+    ps = evaluate.load_or_make_probeset("pendulum", TESTSETS)
+    untrained = evaluate.probe_xsrl(xcfg, spec, progs.learner(jax.random.PRNGKey(int(cfg["seed"])))[0].phi, ps)
+    assert curve[-1] > untrained["r2"] + MARGIN_UNTRAINED, (curve, untrained["r2"])

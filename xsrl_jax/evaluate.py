@@ -25,6 +25,7 @@ import numpy as np
 
 import envs_mjx
 from envs_mjx.base import _check_range as check_range
+from xsrl_jax import probes
 
 TESTSET_DECISIONS = 100
 TESTSET_SEED = 115  # spec 8: the original's seed_testDataset
@@ -236,8 +237,6 @@ def _codes_jit(encoder) -> Callable:
 
 
 def _probe(Z: np.ndarray, probeset: dict) -> dict:
-    from xsrl_jax import probes
-
     R, n = probeset["measures"].shape[:2]
     G = probeset["measures"].reshape(R * n, -1)
     return probes.probe(np.asarray(Z).reshape(R * n, -1), G, measure_names(probeset),
@@ -283,8 +282,6 @@ def epoch_probes(cfg: dict, epoch: int, xcfg, spec, phi, name: str, options: dic
     """The trainer's per-epoch probe of XSRL's state on the probe set of test set ``name`` (``probe/r2``,
     ``probe/gtc``, ``probe/knn_mse``, ``probe/r2/<component>``, ``probe/gtc/<component>``) every
     ``cfg['probe_every']`` epochs (0: never)."""
-    from xsrl_jax import probes
-
     every = int(cfg.get("probe_every", 1) or 0)
     if not every or epoch % every:
         return {}
@@ -293,8 +290,6 @@ def epoch_probes(cfg: dict, epoch: int, xcfg, spec, phi, name: str, options: dic
 
 def epoch_probes_encoder(cfg: dict, epoch: int, encoder, params, name: str, options: dict) -> dict[str, float]:
     """As :func:`epoch_probes` for a feed-forward encoder (RAE)."""
-    from xsrl_jax import probes
-
     every = int(cfg.get("probe_every", 1) or 0)
     if not every or epoch % every:
         return {}
@@ -379,8 +374,6 @@ def _evaluate_rae(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, dic
 
 
 def main(argv: list[str] | None = None) -> None:
-    from xsrl_jax import probes
-
     args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv))
     unknown = sorted(set(args) - {"run_dir", "epoch"})
     if unknown or "run_dir" not in args:
