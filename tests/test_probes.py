@@ -158,7 +158,7 @@ def test_table4_reports_the_probes_next_to_the_sac_scores(tmp_path):
 # ------------------------------------------------------------------------------------- the learning test (CPU)
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
 LEARN_EPOCHS = 4
-MARGIN_UNTRAINED = 0.03
+MARGIN_UNTRAINED = 0.04
 LEARN = ["preset=quick", f"max_epochs={LEARN_EPOCHS}", "video_every=0", "recon_every=0", "tensorboard=false",
          "progress=false", "early_stopping.enabled=false"]
 
@@ -203,7 +203,20 @@ def test_evaluate_prints_and_writes_the_probes_of_a_run(learned):
 
 
 def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
-    """The learning test. MEASURED_DOCSTRING"""
+    """The learning test: 4 epochs of the quick preset on the pendulum (4 agents, 1,024 steps; about 3 minutes on
+    an unloaded 2-core CPU, the epoch program shared with the quick-preset smoke tests through the compilation
+    cache) and XSRL's state's probe R^2 beats that of the same run's untrained phi by MARGIN_UNTRAINED.
+
+    Measured, seeds 0, 1, 2 of this configuration (probe R^2 after epochs 1..4; the untrained phi of the seed):
+    seed 0: 0.216 0.225 0.224 0.249 (untrained 0.178); seed 1: 0.227 0.250 0.252 0.258 (untrained 0.175);
+    seed 2: 0.232 0.195 0.231 0.232 (untrained 0.145). Trained minus untrained after epoch 4: 0.071, 0.083,
+    0.087 (every epoch: at least 0.038); the margin is about half the smallest.
+
+    Not asserted, because it does not hold at this scale: beating a random network (alpha's architecture, frozen
+    random weights, transfer's ``random_network``): its probe R^2 is 0.346, 0.239, 0.249 for keys 0, 1, 2, so the
+    trained state is 0.10 below to 0.01 above it. The random network's code sees the current stacked frames, which
+    show the pole; XSRL's state after 1,024 steps has learnt the background (next-frame error 116 -> 89) and only a
+    little more of the state than its initial phi."""
     from xsrl_jax import evaluate, train, xsrl
     from xsrl_jax.logging import read_metrics
 
