@@ -122,7 +122,7 @@ def plot(report: dict, path: str) -> None:
         axes[0, j].set_title(f"{env}: probe R^2 (ridge, held out)")
         axes[1, j].set_title(f"{env}: test-set prediction error")
         axes[1, j].set_xlabel("training steps")
-        axes[1, j].set_ylabel("SSE / n_stack (XSRL: next frame, RAE: same frame)")
+        axes[1, j].set_ylabel("SSE / n_stack")  # XSRL: the next frame; RAE: the same frame
         axes[0, j].set_ylabel("R^2")
         axes[0, j].legend(fontsize=7)
         axes[1, j].legend(fontsize=7)

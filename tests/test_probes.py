@@ -214,7 +214,7 @@ def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
 
     Not asserted, because it does not hold at this scale: beating a random network (alpha's architecture, frozen
     random weights, transfer's ``random_network``): its probe R^2 is 0.346, 0.239, 0.249 for keys 0, 1, 2, so the
-    trained state is 0.10 below to 0.01 above it. The random network's code sees the current stacked frames, which
+    trained state is 0.10 below to 0.02 above it. The random network's code sees the current stacked frames, which
     show the pole; XSRL's state after 1,024 steps has learnt the background (next-frame error 116 -> 89) and only a
     little more of the state than its initial phi."""
     from xsrl_jax import evaluate, train, xsrl
