@@ -183,6 +183,7 @@ def learned(tmp_path_factory):
     return run_dir, cfg
 
 
+@pytest.mark.slow
 def test_evaluate_prints_and_writes_the_probes_of_a_run(learned):
     """``evaluate`` on the learned run: probes.json with the run's state, the untrained phi and the references; the
     ground truth is the ceiling; the state's row is the trainer's last per-epoch probe."""
@@ -202,6 +203,7 @@ def test_evaluate_prints_and_writes_the_probes_of_a_run(learned):
     assert out["epoch"] == LEARN_EPOCHS and os.path.exists(os.path.join(run_dir, "eval.json"))
 
 
+@pytest.mark.slow
 def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
     """The learning test: 4 epochs of the quick preset on the pendulum (4 agents, 1,024 steps; about 3 minutes on
     an unloaded 2-core CPU, the epoch program shared with the quick-preset smoke tests through the compilation
