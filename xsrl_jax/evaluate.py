@@ -11,7 +11,9 @@ declares (``env.offers.testset``: its mode, length and controller, e.g. an energ
 
 from __future__ import annotations
 
+import dataclasses
 import fcntl
+import functools
 import json
 import os
 import sys
@@ -23,7 +25,7 @@ import numpy as np
 
 import envs_mjx
 from envs_mjx.base import check_range
-from xsrl_jax import runs, xsrl
+from xsrl_jax import compile_cache, probes, runs, xsrl
 
 TESTSET_SEED = 115  # spec 8: the original's seed_testDataset
 
@@ -62,10 +64,13 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
             "measures": np.stack(meas).astype(np.float32), "env": np.asarray(name), "seed": np.asarray(seed)}
 
 
-def load_or_make_testset(name: str, directory: str, options: dict | None = None) -> dict[str, np.ndarray]:
-    """Loads ``directory/testset_{name}.npz`` (made and saved first if missing)."""
+def load_or_make_testset(name: str, directory: str, options: dict | None = None,
+                         seed: int = TESTSET_SEED) -> dict[str, np.ndarray]:
+    """Loads ``directory/testset_{name}.npz`` (made and saved first if missing); another ``seed``: its
+    ``_seed{seed}`` file."""
     options = {k: v for k, v in (options or {}).items() if k not in NOT_IN_TESTSET}
     tag = "" if not options else "_" + "_".join(f"{k}{v}" for k, v in sorted(options.items()))
+    tag += "" if seed == TESTSET_SEED else f"_seed{seed}"
     path = os.path.join(directory, f"testset_{name}{tag}.npz")
     if not os.path.exists(path):
         os.makedirs(directory, exist_ok=True)
@@ -74,7 +79,7 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None)
         with open(path + ".lock", "a") as lock:  # closing it releases the lock
             fcntl.flock(lock, fcntl.LOCK_EX)
             if not os.path.exists(path):
-                data = make_testset(name, options)
+                data = make_testset(name, options, seed=seed)
                 tmp = f"{path}.{os.getpid()}.tmp.npz"
                 np.savez_compressed(tmp, **data)
                 os.replace(tmp, path)
@@ -84,6 +89,20 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None)
         raise ValueError(f"{path} is not a test set of {name!r} (env {data['env']}, observations "
                          f"{data['observations'].shape}); delete it to regenerate")
     return data
+
+
+PROBE_ROLLOUTS = {"pendulum": 6}  # the probe set's rollouts where the script starts from a random state (others: 1)
+
+
+def load_or_make_probeset(name: str, directory: str, options: dict | None = None) -> dict[str, np.ndarray]:
+    """The states the probes see: the test trajectory and, where the env's script starts from a random state
+    (``PROBE_ROLLOUTS``: the pendulum's task-mode start), more trajectories of the script from the next seeds, each
+    a test-set file of its own. Stacked: ``observations: uint8[R, N+1, C, H, W]``, ``actions: [R, N, A]``,
+    ``measures: [R, N+1, D]``; ``env``."""
+    sets = [load_or_make_testset(name, directory, options, seed=TESTSET_SEED + r)
+            for r in range(PROBE_ROLLOUTS.get(name, 1))]
+    out = {k: np.stack([d[k] for d in sets]) for k in ("observations", "actions", "measures")}
+    return {**out, "env": sets[0]["env"]}
 
 
 def jit_on_testset(fn: Callable, testset: dict, keys: tuple[str, ...] = ("observations", "actions")) -> Callable:
@@ -120,16 +139,158 @@ def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array
     return jnp.mean(errs)
 
 
+# ---------------------------------------------------------------------------------------- probes (xsrl_jax.probes)
+def measure_names(testset: dict) -> list[str]:
+    """The names of the test set's ground-truth components (indices where the env has none listed)."""
+    k = testset["measures"].shape[-1]
+    name = str(testset["env"])
+    names = envs_mjx.offers(name).ground_truth if name in envs_mjx.names() else ()
+    return list(names) if len(names) == k else [str(i) for i in range(k)]
+
+
+def xsrl_states(nets, cfg, phi, obs: jax.Array, acts: jax.Array) -> jax.Array:
+    """XSRL's recurrent state along a trajectory, as training and transfer run phi (spec 3.1, 6.3): s_0 =
+    phi(o_0, 0, 0) (the reset without its noise; ``state_init='noise'``: s_0 = 0), s_{t+1} = phi(o_t, s_t, a_t).
+    obs: uint8[N+1, C, H, W], acts: [N, A]. Returns float32[N+1, S], row t the state of the t-th observation."""
+    o = xsrl.pixels_to_input(obs)
+    A = acts.shape[1]
+    alpha = nets.alpha.apply(phi["alpha"], o)  # one batch: alpha sees each observation once
+    s0 = xsrl.reset_state(nets, dataclasses.replace(cfg, state_noise=0.0), phi, o[:1], jax.random.PRNGKey(0), A)
+
+    def body(s, xs):
+        a_t, alpha_t = xs
+        s = xsrl.phi_apply(nets, phi, None, s, a_t[None], alpha_out=alpha_t[None])
+        return s, s[0]
+
+    _, states = jax.lax.scan(body, s0, (acts.astype(jnp.float32), alpha[:-1]))
+    return jnp.concatenate([s0, states], 0)
+
+
+def encoder_codes(encoder, params, obs: jax.Array) -> jax.Array:
+    """A feed-forward encoder (RAE's, a random network) on each observation: uint8[N+1, C, H, W] -> [N+1, d]."""
+    return encoder.apply(params, xsrl.pixels_to_input(obs))
+
+
+@functools.lru_cache(maxsize=8)
+def _xsrl_states_jit(cfg, spec) -> Callable:
+    nets = xsrl.make_nets(cfg, spec)
+    return jax.jit(lambda phi, obs, acts: xsrl_states(nets, cfg, phi, obs, acts))
+
+
+@functools.lru_cache(maxsize=8)
+def _codes_jit(encoder) -> Callable:
+    return jax.jit(lambda params, obs: encoder_codes(encoder, params, obs))
+
+
+def _probe(Z: np.ndarray, probeset: dict) -> dict:
+    R, n = probeset["measures"].shape[:2]
+    G = probeset["measures"].reshape(R * n, -1)
+    return probes.probe(np.asarray(Z).reshape(R * n, -1), G, measure_names(probeset),
+                        rollout=np.repeat(np.arange(R), n))
+
+
+def probe_xsrl(cfg, spec, phi, probeset: dict) -> dict:
+    """:func:`xsrl_jax.probes.probe` of XSRL's state (``phi`` of config ``cfg``, ``spec``) on a probe set
+    (:func:`load_or_make_probeset`), phi run over each of its rollouts."""
+    f = _xsrl_states_jit(cfg, spec)
+    obs, acts = probeset["observations"], probeset["actions"]
+    return _probe(np.stack([np.asarray(f(phi, jnp.asarray(o), jnp.asarray(a))) for o, a in zip(obs, acts)]),
+                  probeset)
+
+
+def probe_encoder(encoder, params, probeset: dict) -> dict:
+    """:func:`xsrl_jax.probes.probe` of a feed-forward encoder's code on a probe set."""
+    f = _codes_jit(encoder)
+    return _probe(np.stack([np.asarray(f(params, jnp.asarray(o))) for o in probeset["observations"]]), probeset)
+
+
+def probe_references(probeset: dict, env, state_dim: int, key: jax.Array | None = None) -> dict[str, dict]:
+    """The reference rows of a probe table: the ground truth itself (the ceiling), open-loop time (the decision
+    index in the rollout, the floor) and a random network (``xsrl_jax.representations.random_network_repr`` of ``env``,
+    frozen random weights, output ``state_dim``)."""
+    from xsrl_jax import representations  # representations -> rae imports this module
+
+    rep = representations.random_network_repr(env, state_dim, key=key)
+    codes = jax.jit(lambda frozen, obs: jax.vmap(lambda p: rep.reset(frozen, {"pixels": p}, None)[0])(obs))
+    # the weights an argument, not constants for XLA to fold
+    Z = np.stack([np.asarray(codes(rep.frozen, jnp.asarray(o))) for o in probeset["observations"]])
+    R, n = probeset["measures"].shape[:2]
+    t = np.tile(np.arange(n, dtype=np.float64), (R, 1))[..., None]
+    return {"random network": _probe(Z, probeset), "ground truth": _probe(probeset["measures"], probeset),
+            "open-loop": _probe(t, probeset)}
+
+
+def _probeset_of(cfg: dict, name: str, options: dict) -> dict:
+    return load_or_make_probeset(name, cfg.get("testset_dir", "runs/testsets"), options)
+
+
+def epoch_probes(cfg: dict, epoch: int, xcfg, spec, phi, name: str, options: dict) -> dict[str, float]:
+    """The trainer's per-epoch probe of XSRL's state on the probe set of test set ``name`` (``probe/r2``,
+    ``probe/gtc``, ``probe/knn_mse``, ``probe/r2/<component>``, ``probe/gtc/<component>``) every
+    ``cfg['probe_every']`` epochs (0: never)."""
+    every = int(cfg.get("probe_every", 1) or 0)
+    if not every or epoch % every:
+        return {}
+    return probes.scalars(probe_xsrl(xcfg, spec, phi, _probeset_of(cfg, name, options)))
+
+
+def epoch_probes_encoder(cfg: dict, epoch: int, encoder, params, name: str, options: dict) -> dict[str, float]:
+    """As :func:`epoch_probes` for a feed-forward encoder (RAE)."""
+    every = int(cfg.get("probe_every", 1) or 0)
+    if not every or epoch % every:
+        return {}
+    return probes.scalars(probe_encoder(encoder, params, _probeset_of(cfg, name, options)))
+
+
 def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
-    """Restores a run's checkpoint and computes its test-set error."""
+    """Restores a run's checkpoint; writes ``eval.json`` (XSRL: the test-set next-frame error) and ``probes.json``
+    (the probes of the run's representation and of the reference rows, :func:`probe_references`). Returns
+    eval.json's content with ``probes`` (label -> :func:`xsrl_jax.probes.probe` result) added."""
+    cfg = runs.read_config(run_dir)
+    compile_cache.enable(cfg.get("compile_cache"))
+    if "rae" in cfg:
+        out, reps = _evaluate_rae(run_dir, cfg, epoch)
+    else:
+        out, reps = _evaluate_xsrl(run_dir, cfg, epoch)
+        runs.write_json(os.path.join(run_dir, "eval.json"), out)
+    split = next(iter(reps.values()))["split"]
+    report = {"run_dir": run_dir, "epoch": out["epoch"], "testset": out["testset"], "split": split,
+              "components": list(next(iter(reps.values()))["components"]), "representations": reps}
+    runs.write_json(os.path.join(run_dir, "probes.json"), report)
+    return {**out, "probes": reps}
+
+
+def _evaluate_xsrl(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, dict]:
+    from xsrl_jax import transfer  # transfer -> representations -> rae imports this module
+
     run = runs.load_xsrl(run_dir, epoch)
+    xcfg, spec = run.xcfg, run.spec
     ts_name, ts_options = run.testset
-    testset = load_or_make_testset(ts_name, run.config.get("testset_dir", "runs/testsets"), ts_options)
-    err = next_frame_error(run.nets, run.carry.xsrl.phi, run.carry.xsrl.omega, testset, run.spec.n_stack)
+    testset = load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
+    err = next_frame_error(xsrl.make_nets(xcfg, spec), run.carry.xsrl.phi, run.carry.xsrl.omega, testset,
+                           spec.n_stack)
     out = {"run_dir": run_dir, "epoch": run.epoch, "test_next_frame_error": float(err),
-           "transitions": int(testset["actions"].shape[0] - 1)}
-    runs.write_json(os.path.join(run_dir, "eval.json"), out)
-    return out
+           "transitions": int(testset["actions"].shape[0] - 1), "testset": ts_name}
+    pixel_env = envs_mjx.make(ts_name, mode="srl", check_actions=False, **ts_options)
+    untrained = jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))[0].phi
+    ps = _probeset_of(cfg, ts_name, ts_options)
+    reps = {transfer.LABELS.get(xcfg.algo, xcfg.algo): probe_xsrl(xcfg, spec, run.carry.xsrl.phi, ps),
+            "untrained phi": probe_xsrl(xcfg, spec, untrained, ps), **probe_references(ps, pixel_env, xcfg.state_dim)}
+    return out, reps
+
+
+def _evaluate_rae(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, dict]:
+    from xsrl_jax import rae, transfer
+
+    name, options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
+    env = envs_mjx.make(name, mode="srl", check_actions=False, **options)
+    loaded = rae.load_encoder(run_dir, env, epoch=epoch)
+    ps = _probeset_of(cfg, name, options)
+    out = {"run_dir": run_dir, "epoch": loaded["epoch"], "testset": name}
+    label = transfer.LABELS["rae_explor" if loaded["explor"] else "rae"]
+    reps = {label: probe_encoder(loaded["encoder"], loaded["params"], ps),
+            **probe_references(ps, env, loaded["state_dim"])}
+    return out, reps
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -146,11 +307,17 @@ def main(argv: list[str] | None = None) -> None:
     if "epoch" in args and not args["epoch"].isdigit():
         raise SystemExit(f"error: epoch={args['epoch']!r} is not valid: epoch takes an integer >= 0 ({usage})")
     epoch = int(args["epoch"]) if "epoch" in args else None
-    try:  # cli: one line, no traceback, for a missing run or checkpoint
+    try:  # one line, no traceback, for a missing run or checkpoint
         out = evaluate_run(args["run_dir"], epoch)
-    except (FileNotFoundError, CheckpointError) as e:
+    except (FileNotFoundError, CheckpointError, runs.ReprError) as e:
         raise SystemExit(f"error: {' '.join(str(e).split())}") from None
+    reps = out.pop("probes")
     print(json.dumps(out, indent=1))
+    split = next(iter(reps.values()))["split"]
+    print(f"\nprobes on the {out['testset']} probe set (ridge R^2 held out by {split['by']}: {split['test']} test / "
+          f"{split['train']} train states; GTC; KNN-MSE k={probes.KNN_K}) -> "
+          f"{os.path.join(args['run_dir'], 'probes.json')}")
+    print(probes.table(reps))
 
 
 if __name__ == "__main__":

@@ -252,7 +252,7 @@ class RAEAlgorithm(runner.Algorithm):
     progress_desc = "rae"
 
     def __init__(self, cfg: dict, rcfg: RAEConfig, venv, policy: Callable | None):
-        self.rcfg, self.n_stack = rcfg, venv.config.n_stack
+        self.cfg, self.rcfg, self.n_stack = cfg, rcfg, venv.config.n_stack
         self.num_envs, self.steps_per_epoch = rcfg.num_envs, rcfg.epoch_steps
         self.nets = nets = make_nets(rcfg, self.n_stack)
         self.epoch = jax.jit(make_epoch(venv, rcfg, self.n_stack, policy), donate_argnums=0)
@@ -270,6 +270,10 @@ class RAEAlgorithm(runner.Algorithm):
 
     def losses(self, logs: dict) -> np.ndarray:
         return logs["loss"]
+
+    def probes(self, carry, epoch: int) -> dict[str, float]:
+        return evaluate.epoch_probes_encoder(self.cfg, epoch, self.nets.encoder, carry.rae.enc, self.cfg["env"]["name"],
+                                             dict(self.cfg["env"].get("options") or {}))
 
     def metrics(self, carry, logs: dict) -> dict[str, float]:
         return {"train/loss": float(np.asarray(logs["loss"]).mean()),

@@ -102,6 +102,10 @@ class Algorithm:
         return None
 
     # hooks (no-ops by default)
+    def probes(self, carry, epoch: int) -> dict[str, float]:
+        """The representation's probes against the ground truth after ``epoch`` (``probe_every``), as scalars."""
+        return {}
+
     def restored(self, carry, meta: dict) -> None:
         """After a resume: the checkpoint's meta (what ``meta()`` saved)."""
 
@@ -243,6 +247,7 @@ def _loop(cfg, algo: Algorithm, rd: RunDir, carry, max_epochs, max_steps, progre
         scalars["agent_steps_per_s"] = spe * algo.num_envs / dt
         if eval_every and rd.epoch % eval_every == 0:
             scalars[f"test/{algo.eval_name}"] = float(algo.evaluate(carry))
+        scalars.update(algo.probes(carry, rd.epoch))
         stop = rd.record_loss(scalars[algo.loss_key])
         step = rd.epoch * spe
         progress.epoch_done(rd.epoch, scalars[algo.loss_key], dt)

@@ -135,6 +135,7 @@ class XSRLAlgorithm(runner.Algorithm):
             error = progs.error
         testset = evaluate.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
         self._error = evaluate.bind_testset(error, testset)
+        self._testset_of = (ts_name, ts_options)
         self.end_detection = None  # envs with an exploration map: when an agent first crossed its end line (Figure 6)
 
     def _device_programs(self, progs: Programs) -> None:
@@ -162,6 +163,9 @@ class XSRLAlgorithm(runner.Algorithm):
 
     def losses(self, logs: dict) -> np.ndarray:
         return logs["steps"]["loss_next_obs"]
+
+    def probes(self, carry, epoch: int) -> dict[str, float]:
+        return evaluate.epoch_probes(self.cfg, epoch, self.xcfg, self.spec, carry.xsrl.phi, *self._testset_of)
 
     def metrics(self, carry, logs: dict) -> dict[str, float]:
         return _epoch_scalars(logs, self.xcfg)
