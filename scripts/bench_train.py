@@ -9,6 +9,13 @@ Rates (after compilation; median of ``--repeats`` timed calls of a jitted ``lax.
 - ``env``: ``VecEnv.step`` alone with random actions;
 - ``nets``: the (phi, omega) forward + backward + Adam step alone on a fixed batch of B transitions.
 The timed window starts at step 0, so it contains steps/64 samplings (and, with --steps 512, one policy update).
+
+Populations (``--members 1 4 16 32``): the same ``--steps`` training steps of M independent members (seeds) as one
+jitted ``jax.vmap`` of the training scan (``xsrl_jax.population.vmap_epoch``, frozen members selected back), per
+member and for the whole population (steps/s of one member, M times that for the population), next to the solo
+rate; ``--freeze cond`` times a ``lax.cond`` per member instead of the select (under vmap both lower to a select).
+
+    python scripts/bench_train.py --envs pendulum maze --batch 4 --steps 64 --members 1 2 4
 """
 
 from __future__ import annotations
@@ -24,12 +31,14 @@ import jax
 import envs_mjx
 import benchutil
 from benchutil import timed
-from xsrl_jax import networks, xsrl
+import jax.numpy as jnp
+
+from xsrl_jax import networks, population, xsrl
 
 PRECISIONS = ["default", "float32", "tensorfloat32", "bfloat16"]
 
 
-def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[str, float]:
+def bench(name: str, batch: int, steps: int, repeats: int, impl: str, members=(), freeze: str = "where") -> dict:
     venv = envs_mjx.make(name, num_envs=batch, check_actions=False)
     cfg = xsrl.XSRLConfig(num_envs=batch, impl=impl, pi_batch_size=max(128, batch // 2))
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size)
@@ -73,11 +82,44 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str) -> dict[st
     t_nets = timed(nets_c, carry.xsrl, o, carry.s, a, repeats=repeats)
     train_c = first_call("train", train, carry)
     t_train = timed(train_c, carry, repeats=repeats)
-    return {"train_steps_per_s": steps / t_train, "train_agent_steps_per_s": batch * steps / t_train,
+    out = {"train_steps_per_s": steps / t_train, "train_agent_steps_per_s": batch * steps / t_train,
             "env_steps_per_s": steps / t_env, "nets_steps_per_s": steps / t_nets,
             "train_ms": 1e3 * t_train / steps, "env_ms": 1e3 * t_env / steps, "nets_ms": 1e3 * t_nets / steps,
             "pi_sampling": cfg.pi_sampling, "pi_update": cfg.pi_update,
             "impl": networks.resolve_impl(impl), "init_first_call_s": init_s, **first}
+    if members:
+        out["population"] = [bench_population(name, batch, venv, cfg, spec, step, steps, repeats, m, freeze, t_train)
+                             for m in members]
+    return out
+
+
+def bench_population(name, batch, venv, cfg, spec, step, steps, repeats, members, freeze, t_solo) -> dict:
+    """``steps`` training steps of ``members`` members (seeds 0..M-1) as one vmapped, jitted scan."""
+    init = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))
+    pop = population.stack([init(jax.random.PRNGKey(i)) for i in range(members)])
+
+    def solo(carry, hyper):
+        return jax.lax.scan(lambda c, _: step(c), carry, None, length=steps)
+
+    if freeze == "where":
+        epoch = population.vmap_epoch(solo, lambda logs: logs["loss_next_obs"])
+    else:  # a lax.cond per member on its active flag
+        def epoch(pop, active, hyper):
+            dummy = jax.eval_shape(lambda c: solo(c, {})[1], population.member(pop, 0))
+
+            def one(a, c):
+                return jax.lax.cond(a, lambda c: solo(c, {}), lambda c: (c, jax.tree.map(
+                    lambda d: jnp.zeros(d.shape, d.dtype), dummy)), c)
+            new, logs = jax.vmap(one)(active, pop)
+            return new, logs, jnp.all(jnp.isfinite(logs["loss_next_obs"]), axis=1)
+    active = jnp.ones(members, bool).at[members - 1].set(members == 1)  # the last member frozen (unless alone)
+    c, times, _ = benchutil.first_call(f"{name} B={batch} M={members} {freeze}", jax.jit(epoch), pop, active, {})
+    t = timed(c, pop, active, {}, repeats=repeats)
+    return {"members": members, "freeze": freeze, "member_steps_per_s": steps / t,
+            "population_steps_per_s": members * steps / t, "population_agent_steps_per_s": members * batch * steps / t,
+            "ms_per_step": 1e3 * t / steps, "vs_solo_time": t / t_solo,
+            "carry_bytes_per_member": population.bytes_per_member(pop),
+            **{f"pop_{k}": v for k, v in times.items()}}
 
 
 def main() -> None:
@@ -89,6 +131,10 @@ def main() -> None:
     p.add_argument("--impl", default="auto", choices=["auto", "lax", "fast"])
     p.add_argument("--matmul-precision", default=None, choices=PRECISIONS,
                    help="jax_default_matmul_precision for the whole step (default: JAX's, TF32 on recent GPUs)")
+    p.add_argument("--members", nargs="*", type=int, default=[],
+                   help="population sizes M to time as one vmapped program (e.g. 1 4 16 32)")
+    p.add_argument("--freeze", default="where", choices=["where", "cond"],
+                   help="how a population keeps frozen members: a select after the epoch, or a lax.cond per member")
     p.add_argument("--json", default=None)
     args = p.parse_args()
     if args.matmul_precision:
@@ -103,11 +149,16 @@ def main() -> None:
     rows = []
     for name in args.envs:
         for batch in args.batch:
-            r = bench(name, batch, args.steps, args.repeats, args.impl)
+            r = bench(name, batch, args.steps, args.repeats, args.impl, args.members, args.freeze)
             rows.append({"env": name, "batch": batch, **r})
             print(f"{name:9s} {batch:5d} {r['train_ms']:9.1f} {r['env_ms']:8.1f} {r['nets_ms']:8.1f} "
                   f"{r['train_ms'] / r['env_ms']:9.2f} {r['train_steps_per_s']:13.1f} "
                   f"{r['train_agent_steps_per_s']:14,.0f}", flush=True)
+            for p in r.get("population", []):
+                print(f"{'':9s} {'':5s} M={p['members']:<4d} {p['ms_per_step']:9.1f} ms/step  member steps/s "
+                      f"{p['member_steps_per_s']:9.1f}  population steps/s {p['population_steps_per_s']:9.1f}  "
+                      f"time vs solo {p['vs_solo_time']:5.2f}x  carry {p['carry_bytes_per_member'] / 2**20:.1f} "
+                      f"MiB/member", flush=True)
             if args.json:  # after every row: a run cut by a time limit keeps what it measured
                 with open(args.json, "w") as f:
                     json.dump({"meta": meta, "rows": rows}, f, indent=1)

@@ -1,0 +1,120 @@
+"""Populations (CPU): member k against the solo run of its seed, frozen and NaN members, the driver's run
+directories, resume of every member."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from xsrl_jax import evaluate, population, train
+from xsrl_jax.checkpoint import Checkpointer
+from xsrl_jax.logging import read_metrics
+
+TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py
+# a small XSRL: 4 agents (two per policy), 64-step epochs, policy updates every 32 steps
+SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=64", "video_every=0",
+         "progress=false", "tensorboard=false", "early_stopping.enabled=false"]
+ENV = {"name": "pendulum", "options": {}}
+XCFG = train.algo_config({"name": "xsrl", "pi_batch_size": 8, "min_pi_update": 32, "epoch_steps": 64}, 4)
+
+
+def _config(run_dir, overrides):
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
+        cfg = compose("config", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def _np(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def _assert_same(a, b):
+    a, b = _np(a), _np(b)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_member_k_is_the_solo_run_of_its_seed_and_frozen_members_stay():
+    progs = train.programs(ENV, XCFG)
+    group = population.group_programs(ENV, XCFG)
+    seeds = [0, 1]
+    pop = group.init(population.seed_keys(seeds))
+    solo = [progs.init(jax.random.PRNGKey(s)) for s in seeds]
+    for k in range(2):  # the same initial state as the solo run of the seed: bit for bit
+        _assert_same(population.member(pop, k), solo[k])
+    start = _np(pop)
+    # one epoch with member 1 frozen: member 0 = one solo epoch; member 1 unchanged, bit for bit
+    pop, logs, finite = group.epoch(pop, jnp.asarray([True, False]), {})
+    assert finite.tolist() == [True, True] and np.asarray(logs["steps"]["loss_next_obs"]).shape == (2, 64)
+    solo0, solo_logs = progs.epoch(solo[0])
+    # vmap batches the convolutions and matmuls of the two members; on the CPU the result is the solo one exactly
+    _assert_same(population.member(pop, 0), solo0)
+    np.testing.assert_array_equal(np.asarray(logs["steps"]["loss_next_obs"])[0], solo_logs["steps"]["loss_next_obs"])
+    for x, y in zip(_np(population.member(pop, 1)), [a[1] for a in start]):
+        np.testing.assert_array_equal(x, y)
+    # a NaN in member 0's parameters: only member 0 reports it, and it keeps the state it had
+    poisoned = pop.replace(xsrl=pop.xsrl.replace(omega=jax.tree.map(
+        lambda x: x.at[0].multiply(jnp.nan), pop.xsrl.omega)))
+    before = _np(poisoned)
+    out, _, finite = group.epoch(poisoned, jnp.asarray([True, True]), {})
+    assert finite.tolist() == [False, True]
+    for x, y in zip(_np(population.member(out, 0)), [a[0] for a in before]):
+        np.testing.assert_array_equal(x, y)
+    _assert_same(population.member(out, 1), progs.epoch(solo[1])[0])
+
+
+def _files(run_dir):
+    out = set()
+    for d, _, fs in os.walk(run_dir):
+        out |= {os.path.relpath(os.path.join(d, f), run_dir) for f in fs}
+    return {f for f in out if "tfevents" not in f and ".tmp-" not in f}
+
+
+def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member(tmp_path):
+    def cfgs(root, **over):
+        extra = [f"{k}={v}" for k, v in over.items()]
+        return [_config(root / f"s{s}", SMALL + [f"seed={s}", *extra]) for s in (0, 1)]
+
+    full = population.run(cfgs(tmp_path / "full", max_epochs=2))
+    assert [s["epochs"] for s in full] == [2, 2] and all(s["stopped"] == "max_epochs" for s in full)
+    # member 0's directory is the solo run's of seed 0: the same files and the same numbers
+    solo = train.run(_config(tmp_path / "solo", SMALL + ["seed=0", "max_epochs=2"]))
+    assert _files(tmp_path / "full" / "s0") == _files(tmp_path / "solo")
+    assert full[0]["loss_history"] == solo["loss_history"]
+    assert full[0]["test_next_frame_error"] == solo["test_next_frame_error"]
+    assert full[1]["loss_history"] != solo["loss_history"]
+    ck = lambda d: Checkpointer(str(d / "checkpoints"))  # noqa: E731
+    tmpl = train.programs(ENV, XCFG).init(jax.random.PRNGKey(0))
+    _assert_same(ck(tmp_path / "full" / "s0").restore(tmpl, 2)[0], ck(tmp_path / "solo").restore(tmpl, 2)[0])
+    # the evaluation CLI's library function reads a member's run directory
+    ev = evaluate.evaluate_run(str(tmp_path / "full" / "s1"))
+    assert ev["epoch"] == 2 and np.isclose(ev["test_next_frame_error"], full[1]["test_next_frame_error"], rtol=1e-5)
+
+    # stopped after one epoch, then resumed to two: every member as the uninterrupted population's
+    part = tmp_path / "part"
+    population.run(cfgs(part, max_epochs=1))
+    resumed = population.run(cfgs(part, max_epochs=2, resume="true"))
+    assert [s["epochs"] for s in resumed] == [2, 2]
+    for s in ("s0", "s1"):
+        _assert_same(ck(part / s).restore(tmpl, 2)[0], ck(tmp_path / "full" / s).restore(tmpl, 2)[0])
+        la = [m["train/loss_next_obs"] for m in read_metrics(str(part / s))]
+        assert la == [m["train/loss_next_obs"] for m in read_metrics(str(tmp_path / "full" / s))]
+
+    # a NaN in member 0 (its saved omega poisoned): member 0 stops, its last good checkpoint kept; member 1 goes on
+    c0 = ck(part / "s0")
+    carry, meta = c0.restore(tmpl, 2)
+    c0.save(2, carry.replace(xsrl=carry.xsrl.replace(omega=jax.tree.map(lambda x: x * np.nan, carry.xsrl.omega))),
+            meta)
+    out = population.run(cfgs(part, max_epochs=3, resume="true"))
+    assert out[0]["stopped"] == "nan" and "last good checkpoint (epoch 2)" in out[0]["error"]
+    assert out[1]["stopped"] == "max_epochs" and out[1]["epochs"] == 3
+    assert ck(part / "s0").latest_step() == 2 and ck(part / "s1").latest_step() == 3
+    assert json.load(open(part / "s1" / "summary.json"))["epochs"] == 3

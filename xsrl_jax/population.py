@@ -1,0 +1,453 @@
+"""Populations: many independent XSRL runs (members = seeds x variants) as one jitted program.
+
+A population carry is the solo :class:`xsrl.Carry` with a leading member axis on every leaf (parameters, optimiser
+states, env states, recurrent states, keys). One population epoch is ``jax.vmap`` of the solo epoch
+(:func:`xsrl.make_epoch`) under one ``jax.jit``; member k's initial carry is the one a solo run seeded ``seed_k``
+starts from, so member k follows the solo run of its seed.
+
+Members share a program when their configs differ only in data: the seed and the :data:`HYPER` fields of
+``XSRLConfig`` (learning rates, the state noise of s_0, the reset rule's margin), which enter the epoch as traced
+per-member scalars. Every other field fixes the program's structure (shapes: ``n_policies``, ``state_dim``,
+``num_envs``; schedules: ``epoch_steps``, ``pi_batch_size``, ``min_pi_update``; Python branches: ``algo``,
+``auto_entropy``, and whether ``w_inverse`` / ``w_lpb`` / ``w_entropy`` are > 0), so xsrl, xsrl_maxent and
+xsrl_random are separate programs: :func:`groups` splits a list of configs into groups of one program each.
+
+Inactive members (stopped early, or whose epoch produced a NaN) are frozen: their carry leaves are selected back
+after the vmapped epoch (under ``vmap`` a ``lax.cond`` on a per-member predicate lowers to the same select with
+both branches computed, so it saves nothing). :func:`member` / :func:`stack` convert between a population carry
+and solo carries, which are checkpointed with the solo layout (one ``Checkpointer`` per member run directory).
+
+The driver :func:`run` trains a list of solo training configs as populations and writes each member's run
+directory as ``xsrl_jax.train`` would (``xsrl_jax.population_run``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from xsrl_jax import xsrl
+
+# XSRLConfig fields that are plain numbers inside the epoch (never a shape, a schedule or a Python branch)
+HYPER = ("lr", "lr_explor", "lr_temp", "state_noise", "reset_margin")
+
+
+def structure(cfg: xsrl.XSRLConfig) -> xsrl.XSRLConfig:
+    """``cfg`` with its :data:`HYPER` fields at their defaults: configs with equal structure share a program."""
+    default = xsrl.XSRLConfig()
+    return dataclasses.replace(cfg, **{f: getattr(default, f) for f in HYPER})
+
+
+def varying(cfgs: list[xsrl.XSRLConfig]) -> tuple[str, ...]:
+    """The :data:`HYPER` fields whose values differ among ``cfgs`` (those go on the member axis)."""
+    return tuple(f for f in HYPER if len({getattr(c, f) for c in cfgs}) > 1)
+
+
+def groups(cfgs: list[xsrl.XSRLConfig]) -> list[list[int]]:
+    """Indices of ``cfgs`` grouped by program structure (first-seen order)."""
+    out: dict[xsrl.XSRLConfig, list[int]] = {}
+    for i, c in enumerate(cfgs):
+        out.setdefault(structure(c), []).append(i)
+    return list(out.values())
+
+
+def hyper_arrays(cfgs: list[xsrl.XSRLConfig]) -> dict[str, jax.Array]:
+    """float32[M] per varying :data:`HYPER` field: the per-member data argument of the population epoch."""
+    return {f: jnp.asarray([getattr(c, f) for c in cfgs], jnp.float32) for f in varying(cfgs)}
+
+
+# ------------------------------------------------------------------------------------------- carries
+def member(pop, k: int):
+    """Member ``k``'s solo carry (every leaf's entry ``k`` of the member axis)."""
+    return _take(pop, jnp.asarray(k, jnp.int32))
+
+
+@jax.jit
+def _take(pop, k):
+    return jax.tree.map(lambda x: x[k], pop)
+
+
+def stack(carries: list) -> Any:
+    """The population carry of solo carries (inverse of :func:`member`)."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *carries)
+
+
+@jax.jit
+def put(pop, k, solo):
+    """``pop`` with member ``k`` replaced by the solo carry ``solo``."""
+    return jax.tree.map(lambda p, s: p.at[k].set(s), pop, solo)
+
+
+def bytes_per_member(pop) -> int:
+    """Device bytes of one member's share of the population carry."""
+    leaves = jax.tree.leaves(pop)
+    return sum(x.nbytes for x in leaves) // leaves[0].shape[0]
+
+
+def freeze(keep: jax.Array, new, old):
+    """Per leaf: member k of ``new`` where ``keep[k]``, else of ``old``."""
+    return jax.tree.map(lambda n, o: jnp.where(keep.reshape((-1,) + (1,) * (n.ndim - 1)), n, o), new, old)
+
+
+# ------------------------------------------------------------------------------------------- programs
+def vmap_epoch(solo_epoch: Callable[[Any, dict], tuple[Any, dict]], loss: Callable[[dict], jax.Array]) -> Callable:
+    """The population epoch ``(pop, active: bool[M], hyper) -> (pop, logs, finite: bool[M])`` of a solo epoch
+    ``(carry, hyper_k) -> (carry, logs)`` (``hyper_k``: member k's entries of ``hyper``, a dict of [M] arrays).
+
+    ``finite[k]``: every training loss of member k's epoch (``loss(logs)``) is finite. Member k's carry advances
+    only where ``active[k] & finite[k]``; otherwise it stays as it was (a NaN epoch is dropped, as a solo run
+    keeps its last good state). ``logs`` have the member axis first; a frozen member's logs are those of the
+    epoch it did not keep. Not jitted (see :class:`Group`)."""
+    def epoch(pop, active, hyper):
+        new, logs = jax.vmap(solo_epoch)(pop, hyper)
+        losses = loss(logs)
+        finite = jnp.all(jnp.isfinite(losses.reshape(losses.shape[0], -1)), axis=1)
+        return freeze(active & finite, new, pop), logs, finite
+
+    return epoch
+
+
+def xsrl_epoch(venv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> Callable:
+    """The population epoch of XSRL members with structure ``cfg`` (their :data:`HYPER` fields traced)."""
+    def solo(carry, hyper):
+        c = dataclasses.replace(cfg, **hyper) if hyper else cfg
+        return xsrl.make_epoch(venv, c, spec)(carry)
+
+    return vmap_epoch(solo, lambda logs: logs["steps"]["loss_next_obs"])
+
+
+def rae_epoch(venv, cfg, n_stack: int, policy=None) -> Callable:
+    """The population epoch of RAE members (``xsrl_jax.rae``) of one config (``explor`` true and false change the
+    env and the actions taken: separate programs); only the seed differs."""
+    from xsrl_jax import rae
+
+    epoch = rae.make_epoch(venv, cfg, n_stack, policy)
+    return vmap_epoch(lambda carry, hyper: epoch(carry), lambda logs: logs["loss"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """The jitted programs of one population group (members of one program structure) on a JAX env.
+
+    ``init(keys[M]) -> pop``: the solo init of each member key (the solo programs ``learner`` and ``start`` of
+    ``train.programs``), stacked; ``epoch(pop, active, hyper) -> (pop, logs, finite)``: :func:`xsrl_epoch` under
+    one jit, ``pop`` donated.
+
+    (The init is not vmapped: a vmapped init gives the same bits but is a program of its own, ~2 minutes to compile
+    on a 2-core CPU, against M calls of the solo programs, which a solo run of the config has compiled already.)"""
+
+    venv: Any
+    cfg: xsrl.XSRLConfig
+    spec: xsrl.Spec
+    learner: Callable
+    start: Callable
+    epoch: Callable
+
+    def init(self, keys: jax.Array):
+        return stack([self.start(*self.learner(k)) for k in keys])
+
+
+def xsrl_group(progs, cfg: xsrl.XSRLConfig) -> Group:
+    """The group of the solo programs ``progs`` (``train.programs(env_cfg, cfg)``); ``cfg``: any member's config
+    (its varying :data:`HYPER` fields are overridden by the epoch's ``hyper``)."""
+    venv = progs.venv
+    spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size, image_size=venv.config.image_size)
+    return Group(venv=venv, cfg=cfg, spec=spec, learner=progs.learner, start=progs.start,
+                 epoch=jax.jit(xsrl_epoch(venv, cfg, spec), donate_argnums=0))
+
+
+def seed_keys(seeds) -> jax.Array:
+    """Member keys: member k's is the key of a solo run seeded ``seeds[k]`` (``PRNGKey(seed)``)."""
+    return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+
+# ------------------------------------------------------------------------------------------- the driver
+import functools  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import os  # noqa: E402
+import time  # noqa: E402
+
+from xsrl_jax import compile_cache, evaluate, host, train  # noqa: E402
+from xsrl_jax.checkpoint import Checkpointer, template  # noqa: E402
+from xsrl_jax.logging import Progress, RunLogger  # noqa: E402
+
+
+@functools.lru_cache(maxsize=train.PROGRAMS_KEPT)
+def _group(env_json: str, xcfg: xsrl.XSRLConfig) -> Group:
+    return xsrl_group(train.programs(json.loads(env_json), xcfg), xcfg)
+
+
+def group_programs(env_cfg: dict, xcfg: xsrl.XSRLConfig) -> Group:
+    """The :class:`Group` of a JAX env config and a member config, built once per process (as ``train.programs``;
+    the env is the solo programs' env)."""
+    return _group(json.dumps(env_cfg, sort_keys=True, default=str), xcfg)
+
+
+class Member:
+    """Member k's run directory, as ``train.run`` keeps it: config.json, metrics.jsonl and TensorBoard, images,
+    videos, visit maps and end detection (maze), one Orbax checkpoint per epoch (solo layout and meta), summary.json.
+
+    ``check`` (the resume decision, from the checkpoint meta alone) comes before anything is written for any member.
+    """
+
+    def __init__(self, cfg: dict, xcfg: xsrl.XSRLConfig):
+        self.cfg, self.xcfg = cfg, xcfg
+        self.run_dir = cfg["run_dir"]
+        self.ckpt = Checkpointer(os.path.join(self.run_dir, "checkpoints"),
+                                 max_to_keep=int(cfg.get("checkpoint_keep", 2)))
+        self.fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": int(cfg["num_envs"]),
+                            "seed": int(cfg["seed"])}
+        self.resume_step = train.check_resumable(self.ckpt, cfg, self.fingerprint, train.TrainingError)
+        self.steps_per_epoch = xcfg.epoch_steps
+        self.max_steps = int(cfg.get("max_steps", 0)) or None
+        self.max_epochs = int(cfg["max_epochs"])
+        if self.max_steps:
+            self.max_epochs = min(self.max_epochs, math.ceil(self.max_steps / self.steps_per_epoch))
+        self.stopped: str | None = None
+        self.summary: dict[str, Any] | None = None
+        self.logger = None
+
+    def open(self, progs: train.Programs, solo_template) -> Any:
+        """Writes config.json, restores the checkpoint to resume (into ``solo_template``; None for a fresh start)
+        and opens the logs. Returns the restored solo carry or None."""
+        cfg = self.cfg
+        os.makedirs(self.run_dir, exist_ok=True)
+        with open(os.path.join(self.run_dir, "config.json"), "w") as f:
+            json.dump(cfg, f, indent=1, default=str)
+        carry, meta, self.epoch, self.stopper = train.start_or_resume(self.ckpt, solo_template, cfg,
+                                                                      self.resume_step)
+        self.end_detection = None if meta is None else meta.get("end_detection")
+        self.venv, self.spec = progs.venv, xsrl.Spec(progs.venv.config.n_stack, progs.venv.action_size,
+                                                     progs.venv.config.image_size)
+        self.logger = RunLogger(self.run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
+        testset = evaluate.load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
+                                                dict(cfg["env"].get("options") or {}))
+        self.eval_fn = evaluate.bind_testset(progs.error, testset)
+        self.stopped = self._done()
+        return None if meta is None else carry
+
+    def _done(self) -> str | None:
+        """Why a restored member is already finished (None: it trains on)."""
+        es = self.cfg["early_stopping"]
+        if self.epoch >= self.max_epochs:
+            return "max_steps" if self.max_steps and self.epoch * self.steps_per_epoch >= self.max_steps \
+                else "max_epochs"
+        if es["enabled"] and self.stopper.counter >= self.stopper.patience:
+            return "early_stopping"
+        if self.end_detection is not None and self.cfg.get("stop_at_end", False):
+            return "end_reached"
+        return None
+
+    def record(self, carry: xsrl.Carry, logs: dict, dt: float, members: int) -> str | None:
+        """The bookkeeping of one kept epoch of this member (``train._run``'s); returns why it stops, or None."""
+        cfg, xcfg, spe = self.cfg, self.xcfg, self.steps_per_epoch
+        self.epoch += 1
+        epoch = self.epoch
+        scalars = train._epoch_scalars(logs, xcfg)
+        scalars["steps_per_s"] = spe / dt
+        scalars["agent_steps_per_s"] = spe * xcfg.num_envs / dt
+        scalars["population/members_training"] = float(members)
+        if cfg.get("eval_every", 1) and epoch % int(cfg["eval_every"]) == 0:
+            scalars["test/next_frame_error"] = float(self.eval_fn(carry.xsrl.phi, carry.xsrl.omega))
+        stop = cfg["early_stopping"]["enabled"] and self.stopper.update(scalars["train/loss_next_obs"])
+        if not cfg["early_stopping"]["enabled"]:
+            self.stopper.history.append(scalars["train/loss_next_obs"])
+        step = epoch * spe
+        self.logger.scalars(step, scalars)
+        if "explore/end_reached" in logs["steps"]:
+            self.end_detection = train._explore(self.logger, self.run_dir, logs, epoch, step, spe, xcfg,
+                                                self.end_detection, int(cfg.get("visit_every", 1)),
+                                                self.venv.env.visit_extent)
+            end = {"explore/end_reached": float(self.end_detection is not None)}
+            if self.end_detection is not None:
+                end["explore/end_steps"] = float(self.end_detection["gradients"])
+            self.logger.scalars(step, end)
+        if cfg.get("recon_every", 1) and epoch % int(cfg["recon_every"]) == 0:
+            self.logger.image(step, "reconstruction", train._reconstruction(carry, xcfg, self.spec))
+        if cfg.get("video_every", 0) and epoch % int(cfg["video_every"]) == 0 and xcfg.uses_policy:
+            self.logger.video(step, "discovery_policy", train._policy_video(self.venv, carry, xcfg, self.spec,
+                                                                            int(cfg.get("video_steps", 100))))
+        self.ckpt.save(epoch, carry, {"epoch": epoch, "fingerprint": self.fingerprint,
+                                      "early_stopping": self.stopper.to_json(), "end_detection": self.end_detection})
+        if stop:
+            return "early_stopping"
+        if self.max_steps and step >= self.max_steps:
+            return "max_steps"
+        if self.end_detection is not None and cfg.get("stop_at_end", False):
+            return "end_reached"
+        if epoch >= self.max_epochs:
+            return "max_epochs"
+        return None
+
+    def nan(self, logs: dict) -> None:
+        """A NaN/inf loss in this member's epoch: the member stops, its last good checkpoint kept (no summary.json,
+        as a solo run that stops on a NaN)."""
+        losses = np.asarray(logs["steps"]["loss_next_obs"])
+        bad = int(np.argmax(~np.isfinite(losses)))
+        kept = f"the last good checkpoint (epoch {self.epoch}) is kept in {self.ckpt.directory}" if self.epoch \
+            else "no checkpoint was written"
+        msg = (f"NaN/inf next-frame loss at step {self.epoch * self.steps_per_epoch + bad} (epoch {self.epoch + 1})"
+               f" of {self.run_dir}; this member stopped, {kept}")
+        print(msg, flush=True)
+        self.stopped = "nan"
+        self.summary = {"run_dir": self.run_dir, "stopped": "nan", "error": msg, "epochs": self.epoch,
+                        "steps": self.epoch * self.steps_per_epoch}
+        self.close()
+
+    def finish(self, carry: xsrl.Carry | None) -> dict:
+        """summary.json (as ``train.run``'s) of a member that stopped with ``carry`` as its last state."""
+        h = self.stopper.history
+        summary = {"run_dir": self.run_dir, "stopped": self.stopped, "epochs": self.epoch,
+                   "steps": self.epoch * self.steps_per_epoch, "final_loss": h[-1] if h else None,
+                   "loss_history": h}
+        if hasattr(self.venv.env, "explore_stats"):
+            summary["end_detection"] = self.end_detection
+        if self.epoch:
+            summary["test_next_frame_error"] = float(self.eval_fn(carry.xsrl.phi, carry.xsrl.omega))
+        with open(os.path.join(self.run_dir, "summary.json"), "w") as f:
+            json.dump(summary, f, indent=1)
+        self.summary = summary
+        self.close()
+        return summary
+
+    def close(self) -> None:
+        if self.logger is not None:
+            self.logger.close()
+        self.ckpt.close()
+
+
+def _check(cfgs: list[dict]) -> list[xsrl.XSRLConfig]:
+    if not cfgs:
+        raise ValueError("a population needs at least one member config")
+    for c in cfgs:
+        if c["env"]["name"] in host.HOST_ENVS:
+            raise ValueError(f"env {c['env']['name']!r} steps on the host: populations run on the JAX envs "
+                             f"{[n for n in train.env_names() if n not in host.HOST_ENVS]}")
+        if str(c.get("devices", 1)) != "1":
+            raise ValueError(f"devices={c.get('devices')}: a population runs on one device")
+    dirs = [os.path.abspath(c["run_dir"]) for c in cfgs]
+    if len(set(dirs)) != len(dirs):
+        raise ValueError(f"population members need distinct run_dir, got {[c['run_dir'] for c in cfgs]}")
+    return [train.algo_config(c["algo"], int(c["num_envs"])) for c in cfgs]
+
+
+def run(cfgs: list[dict]) -> list[dict]:
+    """Trains the solo training configs ``cfgs`` (resolved ``xsrl_jax.train`` configs; JAX envs) as populations, one
+    per program structure and env, one after another; returns each member's summary, in the order of ``cfgs``.
+
+    A member stops as its solo run would (early stopping, max_steps/max_epochs, stop_at_end); a stopped member is
+    frozen and the group's program runs until every member stopped. A NaN in a member stops that member only (its
+    summary says ``stopped: nan``). ``resume=true`` resumes every member from its own last checkpoint."""
+    for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
+        import logging
+
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    compile_cache.enable(cfgs[0].get("compile_cache") if cfgs else None)
+    xcfgs = _check(cfgs)
+    members = [Member(c, x) for c, x in zip(cfgs, xcfgs)]  # every refusal before anything is written
+    by_key: dict[tuple, list[int]] = {}
+    for i, (c, x) in enumerate(zip(cfgs, xcfgs)):
+        by_key.setdefault((json.dumps(c["env"], sort_keys=True, default=str), structure(x)), []).append(i)
+    try:
+        for idx in by_key.values():
+            _run_group([members[i] for i in idx])
+    finally:
+        for m in members:
+            m.close()
+    return [m.summary for m in members]
+
+
+def _run_group(members: list[Member]) -> None:
+    cfg0, xcfg0 = members[0].cfg, members[0].xcfg
+    progs = train.programs(cfg0["env"], xcfg0)
+    g = group_programs(cfg0["env"], xcfg0)
+    hyper = hyper_arrays([m.xcfg for m in members])
+    keys = seed_keys([m.cfg["seed"] for m in members])
+    fresh = [m.resume_step is None for m in members]
+    # a resume restores every leaf: its targets are traced, not computed
+    pop = g.init(keys) if any(fresh) else template(g.init, keys)
+    solo_template = None if all(fresh) else template(progs.init, keys[0])
+    for k, m in enumerate(members):
+        restored = m.open(progs, solo_template)
+        if restored is not None:
+            pop = put(pop, k, restored)
+    for k, m in enumerate(members):
+        if m.stopped:
+            m.finish(member(pop, k))
+    active = np.array([m.stopped is None for m in members])
+    spe = xcfg0.epoch_steps
+    total = max(m.max_epochs - m.epoch for m in members)
+    progress = Progress(total=total * spe, disable=not cfg0.get("progress", True))
+    try:
+        while active.any():
+            t0 = time.perf_counter()
+            pop, logs, finite = g.epoch(pop, jnp.asarray(active), hyper)
+            logs, finite = jax.device_get((logs, finite))
+            dt = time.perf_counter() - t0
+            n = int(active.sum())
+            for k in np.flatnonzero(active):
+                m, logs_k = members[k], jax.tree.map(lambda x: x[k], logs)
+                if not finite[k]:
+                    m.nan(logs_k)
+                    active[k] = False
+                    continue
+                carry = member(pop, k)
+                m.stopped = m.record(carry, logs_k, dt, n)
+                if m.stopped:
+                    m.finish(carry)
+                    active[k] = False
+            progress.update(spe, members=int(active.sum()))
+    finally:
+        progress.close()
+
+
+def configs(overrides: list[str]) -> list[dict]:
+    """The member configs of ``python -m xsrl_jax.population [seeds=[0,1,...]] [algos=[xsrl,...]] key=value ...``:
+    the resolved ``xsrl_jax.train`` config (Hydra, its ``conf/``) of every (algo, seed) of the product, each with its
+    own ``run_dir`` (the train config's default ``runs/{env}_{algo}_s{seed}``, or ``run_dir=...`` + ``/{algo}_s{seed}``
+    for a population)."""
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    rest, lists = [], {}
+    for o in overrides:
+        key, _, value = o.partition("=")
+        if key in ("seeds", "algos"):
+            items = [v.strip() for v in value.strip().strip("[]").split(",") if v.strip()]
+            if not items:
+                raise ValueError(f"{key}= needs at least one value, e.g. {key}=[0,1]")
+            lists[key] = items
+        elif key in ("seed", "algo") and (("seeds" if key == "seed" else "algos") in
+                                          {p.partition("=")[0] for p in overrides}):
+            raise ValueError(f"pass either {key}= or {key}s=, not both")
+        else:
+            rest.append(o)
+    run_dir = next((o.partition("=")[2] for o in rest if o.startswith("run_dir=")), None)
+    rest = [o for o in rest if not o.startswith("run_dir=")]
+    out = []
+    with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
+        for algo in lists.get("algos", [None]):
+            for seed in lists.get("seeds", [None]):
+                extra = ([f"algo={algo}"] if algo else []) + ([f"seed={seed}"] if seed is not None else [])
+                cfg = OmegaConf.to_container(compose("config", overrides=rest + extra), resolve=True)
+                if run_dir:
+                    cfg["run_dir"] = os.path.join(run_dir, f"{cfg['algo']['name']}_s{cfg['seed']}")
+                out.append(cfg)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    import sys
+
+    summaries = run(configs(sys.argv[1:] if argv is None else argv))
+    print(json.dumps([{k: v for k, v in s.items() if k != "loss_history"} for s in summaries], indent=1))
+    if any(s["stopped"] == "nan" for s in summaries):
+        raise SystemExit(1)
+
+
+if __name__ == "__main__":
+    main()
