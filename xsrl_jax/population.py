@@ -2,8 +2,9 @@
 
 A population carry is the solo :class:`xsrl.Carry` with a leading member axis on every leaf (parameters, optimiser
 states, env states, recurrent states, keys). One population epoch is ``jax.vmap`` of the solo epoch
-(:func:`xsrl.make_epoch`) under one ``jax.jit``; member k's initial carry is the one a solo run seeded ``seed_k``
-starts from, so member k follows the solo run of its seed.
+(:func:`xsrl.make_epoch`) under one ``jax.jit``; member k's initial carry is, bit for bit, the one a solo run seeded
+``seed_k`` starts from, so member k follows the solo run of its seed (to float32 rounding: vmap batches the members'
+convolutions into grouped ones, which sum in another order; tests/test_population.py states the bounds).
 
 Members share a program when their configs differ only in data: the seed and the :data:`HYPER` fields of
 ``XSRLConfig`` (learning rates, the state noise of s_0, the reset rule's margin), which enter the epoch as traced
@@ -18,19 +19,29 @@ both branches computed, so it saves nothing). :func:`member` / :func:`stack` con
 and solo carries, which are checkpointed with the solo layout (one ``Checkpointer`` per member run directory).
 
 The driver :func:`run` trains a list of solo training configs as populations and writes each member's run
-directory as ``xsrl_jax.train`` would (``xsrl_jax.population_run``).
+directory as ``xsrl_jax.train`` would:
+
+    python -m xsrl_jax.population env=pendulum seeds=[0,1] preset=quick [algos=[xsrl,xsrl_random]] [key=value ...]
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
+import logging
+import math
+import os
+import time
 from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import xsrl
+from xsrl_jax import compile_cache, evaluate, host, train, xsrl
+from xsrl_jax.checkpoint import Checkpointer, template
+from xsrl_jax.logging import Progress, RunLogger
 
 # XSRLConfig fields that are plain numbers inside the epoch (never a shape, a schedule or a Python branch)
 HYPER = ("lr", "lr_explor", "lr_temp", "state_noise", "reset_margin")
@@ -165,15 +176,6 @@ def seed_keys(seeds) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
 
 # ------------------------------------------------------------------------------------------- the driver
-import functools  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import os  # noqa: E402
-import time  # noqa: E402
-
-from xsrl_jax import compile_cache, evaluate, host, train  # noqa: E402
-from xsrl_jax.checkpoint import Checkpointer, template  # noqa: E402
-from xsrl_jax.logging import Progress, RunLogger  # noqa: E402
 
 
 @functools.lru_cache(maxsize=train.PROGRAMS_KEPT)
@@ -343,8 +345,6 @@ def run(cfgs: list[dict]) -> list[dict]:
     frozen and the group's program runs until every member stopped. A NaN in a member stops that member only (its
     summary says ``stopped: nan``). ``resume=true`` resumes every member from its own last checkpoint."""
     for noisy in ("absl", "jax._src.xla_bridge", "orbax"):
-        import logging
-
         logging.getLogger(noisy).setLevel(logging.WARNING)
     compile_cache.enable(cfgs[0].get("compile_cache") if cfgs else None)
     xcfgs = _check(cfgs)
@@ -421,11 +421,12 @@ def configs(overrides: list[str]) -> list[dict]:
             if not items:
                 raise ValueError(f"{key}= needs at least one value, e.g. {key}=[0,1]")
             lists[key] = items
-        elif key in ("seed", "algo") and (("seeds" if key == "seed" else "algos") in
-                                          {p.partition("=")[0] for p in overrides}):
-            raise ValueError(f"pass either {key}= or {key}s=, not both")
         else:
             rest.append(o)
+    given = {o.partition("=")[0] for o in rest}
+    for one, many in (("seed", "seeds"), ("algo", "algos")):
+        if one in given and many in lists:
+            raise ValueError(f"pass either {one}= or {many}=, not both")
     run_dir = next((o.partition("=")[2] for o in rest if o.startswith("run_dir=")), None)
     rest = [o for o in rest if not o.startswith("run_dir=")]
     out = []
