@@ -115,11 +115,14 @@ def bench_population(name, batch, venv, cfg, spec, step, steps, repeats, members
     active = jnp.ones(members, bool).at[members - 1].set(members == 1)  # the last member frozen (unless alone)
     c, times, _ = benchutil.first_call(f"{name} B={batch} M={members} {freeze}", jax.jit(epoch), pop, active, {})
     t = timed(c, pop, active, {}, repeats=repeats)
-    return {"members": members, "freeze": freeze, "member_steps_per_s": steps / t,
-            "population_steps_per_s": members * steps / t, "population_agent_steps_per_s": members * batch * steps / t,
-            "ms_per_step": 1e3 * t / steps, "vs_solo_time": t / t_solo,
-            "carry_bytes_per_member": population.bytes_per_member(pop),
-            **{f"pop_{k}": v for k, v in times.items()}}
+    row = {"members": members, "freeze": freeze, "member_steps_per_s": steps / t,
+           "population_steps_per_s": members * steps / t, "population_agent_steps_per_s": members * batch * steps / t,
+           "ms_per_step": 1e3 * t / steps, "vs_solo_time": t / t_solo,
+           "carry_bytes_per_member": population.bytes_per_member(pop), **{f"pop_{k}": v for k, v in times.items()}}
+    print(f"  [{name} B={batch}] M={members}: {row['ms_per_step']:.1f} ms/step, member steps/s "
+          f"{row['member_steps_per_s']:.2f}, population steps/s {row['population_steps_per_s']:.2f}, time vs solo "
+          f"{row['vs_solo_time']:.2f}x, carry {row['carry_bytes_per_member'] / 2**20:.1f} MiB/member", flush=True)
+    return row
 
 
 def main() -> None:
@@ -155,10 +158,8 @@ def main() -> None:
                   f"{r['train_ms'] / r['env_ms']:9.2f} {r['train_steps_per_s']:13.1f} "
                   f"{r['train_agent_steps_per_s']:14,.0f}", flush=True)
             for p in r.get("population", []):
-                print(f"{'':9s} {'':5s} M={p['members']:<4d} {p['ms_per_step']:9.1f} ms/step  member steps/s "
-                      f"{p['member_steps_per_s']:9.1f}  population steps/s {p['population_steps_per_s']:9.1f}  "
-                      f"time vs solo {p['vs_solo_time']:5.2f}x  carry {p['carry_bytes_per_member'] / 2**20:.1f} "
-                      f"MiB/member", flush=True)
+                print(f"{'':9s} {'':5s} M={p['members']:<4d} {p['ms_per_step']:9.1f} ms/step, population steps/s "
+                      f"{p['population_steps_per_s']:9.1f}, time vs solo {p['vs_solo_time']:5.2f}x", flush=True)
             if args.json:  # after every row: a run cut by a time limit keeps what it measured
                 with open(args.json, "w") as f:
                     json.dump({"meta": meta, "rows": rows}, f, indent=1)

@@ -20,11 +20,13 @@ SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epo
          "progress=false", "tensorboard=false", "early_stopping.enabled=false"]
 ENV = {"name": "pendulum", "options": {}}
 XCFG = train.algo_config({"name": "xsrl", "pi_batch_size": 8, "min_pi_update": 8, "epoch_steps": 16}, 4)
-# vmap turns each member's convolutions into one grouped convolution, whose sums run in another order on the CPU:
-# member k and the solo run differ by float32 rounding at the first step, which the recurrent state, the Adam steps
-# and the policies' actions (hence the physics) amplify over the epoch. Bounds: the first step's loss (same
-# parameters and inputs), every step's loss, and the trained networks (relative norm of the difference per leaf).
-FIRST_RTOL, LOSS_RTOL, PARAM_RTOL = 1e-5, 1e-2, 1e-2
+# vmap turns the members' convolutions into one grouped convolution, whose sums may run in another order: member k
+# and the solo run may differ by float32 rounding, which the recurrent state, the Adam steps and the policies'
+# actions (hence the physics) amplify over an epoch. Measured on a 2-core CPU after one 16-step epoch: the losses
+# equal, the networks within 2e-7 (relative norm of a leaf's difference; float32's epsilon is 1.2e-7). The bounds
+# leave a margin of ~50x for other CPUs and XLA versions; a wrong key, a missed update or another member's data
+# differs by orders of magnitude more.
+LOSS_RTOL, PARAM_RTOL = 1e-5, 1e-5
 
 
 def _config(run_dir, overrides):
@@ -49,8 +51,8 @@ def _assert_same(a, b):
 
 def _assert_close(member, solo, member_losses, solo_losses):
     rel = np.abs(member_losses - solo_losses) / np.abs(solo_losses)
-    print(f"loss relative difference: first step {rel[0]:.1e}, max {rel.max():.1e}")
-    assert rel[0] < FIRST_RTOL and rel.max() < LOSS_RTOL
+    print(f"loss relative difference: max {rel.max():.1e}")
+    assert rel.max() < LOSS_RTOL
     worst = 0.0
     for net in ("phi", "omega", "iota", "pi"):
         for x, y in zip(_np(getattr(member.xsrl, net)), _np(getattr(solo.xsrl, net))):
@@ -108,6 +110,7 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
     assert _files(tmp_path / "full" / "s0") == _files(tmp_path / "solo")
     assert json.load(open(tmp_path / "full" / "s0" / "config.json")) == {
         **json.load(open(tmp_path / "solo" / "config.json")), "run_dir": str(tmp_path / "full" / "s0")}
+    print("epoch losses, member 0 / solo - 1:", np.asarray(full[0]["loss_history"]) / solo["loss_history"] - 1)
     np.testing.assert_allclose(full[0]["loss_history"], solo["loss_history"], rtol=LOSS_RTOL)
     np.testing.assert_allclose(full[0]["test_next_frame_error"], solo["test_next_frame_error"], rtol=LOSS_RTOL)
     assert not np.allclose(full[1]["loss_history"], solo["loss_history"], rtol=LOSS_RTOL)  # seed 1 is another run
