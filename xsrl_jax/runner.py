@@ -227,50 +227,65 @@ def run(cfg: dict, algo: Algorithm, run_dir: RunDir, summary: dict | None = None
 
 
 def _loop(cfg, algo: Algorithm, rd: RunDir, carry, max_epochs, max_steps, progress, summary):
-    spe = algo.steps_per_epoch
-    eval_every, recon_every = int(cfg.get("eval_every", 1) or 0), int(cfg.get("recon_every", 1) or 0)
     while rd.epoch < max_epochs:
         t0 = time.perf_counter()
         new_carry, logs = algo.epoch(carry)
         losses = np.asarray(algo.losses(logs))
         dt = time.perf_counter() - t0
         if not np.all(np.isfinite(losses)):
-            bad = int(np.argmax(~np.isfinite(losses)))
-            kept = (f"the last good checkpoint (epoch {rd.epoch}) is kept in {rd.ckpt.directory}" if rd.epoch
-                    else "no checkpoint was written")
-            raise algo.error(f"NaN/inf {algo.loss_name} at step {rd.epoch * spe + bad} (epoch {rd.epoch + 1}); "
-                             f"stopped, {kept}")
+            raise algo.error(nan_message(algo, rd, losses))
         carry = new_carry
-        rd.epoch += 1
-        scalars = algo.metrics(carry, logs)
-        scalars["steps_per_s"] = spe / dt
-        scalars["agent_steps_per_s"] = spe * algo.num_envs / dt
-        if eval_every and rd.epoch % eval_every == 0:
-            scalars[f"test/{algo.eval_name}"] = float(algo.evaluate(carry))
-        scalars.update(algo.probes(carry, rd.epoch))
-        stop = rd.record_loss(scalars[algo.loss_key])
-        step = rd.epoch * spe
-        progress.epoch_done(rd.epoch, scalars[algo.loss_key], dt)
-        rd.logger.scalars(step, scalars)
-        algo.after_epoch(rd, carry, logs, rd.epoch, step)
-        if recon_every and rd.epoch % recon_every == 0:
-            img = algo.reconstruction(carry)
-            if img is not None:
-                rd.logger.image(step, "reconstruction", img)
-        progress.status("checkpoint")
-        rd.save(carry, algo.meta())
-        progress.status(None)
-        if stop:
-            summary["stopped"] = "early_stopping"
-            break
-        if max_steps and step >= max_steps:
-            summary["stopped"] = "max_steps"
-            break
-        reason = algo.stop_reason()
+        reason = record_epoch(cfg, algo, rd, carry, logs, dt, max_steps, progress)
         if reason is not None:
             summary["stopped"] = reason
             break
     return carry
+
+
+def nan_message(algo: Algorithm, rd: RunDir, losses: np.ndarray) -> str:
+    """What a run that stops on a NaN/inf loss in the epoch after ``rd.epoch`` says."""
+    bad = int(np.argmax(~np.isfinite(losses)))
+    kept = (f"the last good checkpoint (epoch {rd.epoch}) is kept in {rd.ckpt.directory}" if rd.epoch
+            else "no checkpoint was written")
+    return (f"NaN/inf {algo.loss_name} at step {rd.epoch * algo.steps_per_epoch + bad} (epoch {rd.epoch + 1}); "
+            f"stopped, {kept}")
+
+
+def record_epoch(cfg: dict, algo: Algorithm, rd: RunDir, carry, logs: dict, dt: float, max_steps: int | None,
+                 progress: RunProgress | None = None, extra: dict | None = None) -> str | None:
+    """The bookkeeping of one finished epoch (its losses finite): scalars, test-set error, probes, early stopping,
+    logs, images, checkpoint. Returns why the run stops after it (None: it goes on; ``max_epochs`` is the
+    caller's)."""
+    spe = algo.steps_per_epoch
+    eval_every, recon_every = int(cfg.get("eval_every", 1) or 0), int(cfg.get("recon_every", 1) or 0)
+    rd.epoch += 1
+    scalars = algo.metrics(carry, logs)
+    scalars["steps_per_s"] = spe / dt
+    scalars["agent_steps_per_s"] = spe * algo.num_envs / dt
+    scalars.update(extra or {})
+    if eval_every and rd.epoch % eval_every == 0:
+        scalars[f"test/{algo.eval_name}"] = float(algo.evaluate(carry))
+    scalars.update(algo.probes(carry, rd.epoch))
+    stop = rd.record_loss(scalars[algo.loss_key])
+    step = rd.epoch * spe
+    if progress is not None:
+        progress.epoch_done(rd.epoch, scalars[algo.loss_key], dt)
+    rd.logger.scalars(step, scalars)
+    algo.after_epoch(rd, carry, logs, rd.epoch, step)
+    if recon_every and rd.epoch % recon_every == 0:
+        img = algo.reconstruction(carry)
+        if img is not None:
+            rd.logger.image(step, "reconstruction", img)
+    if progress is not None:
+        progress.status("checkpoint")
+    rd.save(carry, algo.meta())
+    if progress is not None:
+        progress.status(None)
+    if stop:
+        return "early_stopping"
+    if max_steps and step >= max_steps:
+        return "max_steps"
+    return algo.stop_reason()
 
 
 def reconstruction_image(pixels, pred, n_stack: int) -> np.ndarray:
