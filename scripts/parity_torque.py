@@ -1,7 +1,8 @@
 """Parity of the MJX pendulum and cheetah against the PyBullet originals (``envs_bullet.torque``).
 
-    python scripts/parity_torque.py --env pendulum --json docs/parity/parity_pendulum.json \\
-        --fig docs/parity/parity_pendulum.png
+    python scripts/parity_torque.py --env pendulum --json runs/parity/parity_pendulum.json
+
+(``--json docs/parity/parity_pendulum.json`` refreshes the committed report.)
 
 Both engines read the same MJCF file (``envs_mjx/assets/NAME.xml``). The script
 
