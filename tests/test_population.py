@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import evaluate, population, train
+from xsrl_jax import evaluate, population, runs, train
 from xsrl_jax.checkpoint import Checkpointer
 from xsrl_jax.logging import read_metrics
 
@@ -19,7 +19,7 @@ TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py
 SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epoch_steps=16", "video_every=0",
          "progress=false", "tensorboard=false", "early_stopping.enabled=false"]
 ENV = {"name": "pendulum", "options": {}}
-XCFG = train.algo_config({"name": "xsrl", "pi_batch_size": 8, "min_pi_update": 8, "epoch_steps": 16}, 4)
+XCFG = runs.algo_config({"name": "xsrl", "pi_batch_size": 8, "min_pi_update": 8, "epoch_steps": 16}, 4)
 # vmap turns the members' convolutions into one grouped convolution, whose sums may run in another order: member k
 # and the solo run may differ by float32 rounding, which the recurrent state, the Adam steps and the policies'
 # actions (hence the physics) amplify over an epoch. Measured on a 2-core CPU after one 16-step epoch: the losses

@@ -29,8 +29,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import logging
-import math
 import os
 import time
 from typing import Any, Callable

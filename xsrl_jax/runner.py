@@ -15,7 +15,6 @@ its last good checkpoint kept), and the loop ends when every member has stopped.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import os

@@ -20,6 +20,7 @@ import time
 import jax
 import numpy as np
 
+import envs_mjx
 from xsrl_jax import config, runner, runs, sac
 from xsrl_jax.logging import RunLogger
 from xsrl_jax.representations import PIXEL_REPRS, REPRS, Representation, ReprEnv, ReprError, make_repr, make_task_env
