@@ -356,8 +356,9 @@ class PixelEnv(Env):
             data, late, progress = carry
             data, terms, late = self.physics_step(data, ctrl, late)
             reward = sum(terms.values())
-            progress = progress + terms.get("progress", jnp.zeros(()))
-            out = {"terms": terms}
+            if not render:  # the stacked steps' progress is summed below (in the order of the original code)
+                progress = progress + terms.get("progress", jnp.zeros(()))
+            out = {"terms": terms, "progress": terms.get("progress", jnp.zeros(()))}
             if trace:
                 out.update(qpos=data.qpos, qvel=data.qvel)
             if render:
@@ -373,6 +374,7 @@ class PixelEnv(Env):
         carry, (rewards, stacked) = jax.lax.scan(lambda c, _: physics(c, True), carry, None, length=cfg.n_stack)
         outs.append(stacked)
         data, late, progress = carry
+        progress = progress + stacked["progress"].sum()
         frames = stacked["frame"]
         terms = jax.tree.map(lambda x: x[-1], stacked["terms"])
         reward = cfg.action_repeat * rewards[-1]  # spec 2.4: 4 x the last physics step's reward
