@@ -145,12 +145,18 @@ class TorqueBulletEnv:
       deterministic: ``deterministicOverlappingPairs=1`` (see the module docstring).
       link_damping: None keeps PyBullet's default link damping (0.04, the original); a number sets
         ``linearDamping`` and ``angularDamping`` of every link (0 = undamped, as MuJoCo).
+      stale_link_poses: read link poses as the original does, without PyBullet's forward-kinematics refresh (they
+        lag one physics sub-step behind the joints, and so do the colliders of the next step); None: the
+        cheetah's original readout (True), the pendulum's joint-state readout (False).
+      late_progress: the cheetah's progress term one physics step late, as the original's (0 on the first step
+        after a reset).
     """
 
     def __init__(self, name: str, mode: str = "srl", seed: int = 0, *, render: bool = True,
                  deterministic: bool = True, link_damping: float | None = None, srl_horizon: int = 500,
                  task_horizon: int = 250, terminate_on_fall: bool = True, action_repeat: int = 4, n_stack: int = 3,
-                 render_size: int = 96, image_size: int = 64):
+                 render_size: int = 96, image_size: int = 64, stale_link_poses: bool | None = None,
+                 late_progress: bool = True):
         if name not in SPECS:
             raise ValueError(f"unknown env {name!r}; valid names: {names()}")
         if mode not in MODES:
@@ -161,6 +167,9 @@ class TorqueBulletEnv:
             raise ValueError(f"link_damping must be >= 0 or None, got {link_damping}")
         self.name, self.mode, self.spec = name, mode, SPECS[name]
         self.render_enabled, self.deterministic, self.link_damping = render, deterministic, link_damping
+        self.stale_link_poses = (name == "cheetah") if stale_link_poses is None else bool(stale_link_poses)
+        self._fk = int(not self.stale_link_poses)
+        self.late_progress = late_progress
         self.horizon = srl_horizon if mode == "srl" else task_horizon
         self.terminate_on_fall = terminate_on_fall
         self.action_repeat, self.n_stack = action_repeat, n_stack
@@ -213,7 +222,7 @@ class TorqueBulletEnv:
         self._lo, self._hi = np.array([v[0] for v in lim]), np.array([v[1] for v in lim])
         self._track = self._link_index[spec.track]
         self._state0 = pb.saveState()
-        self._z0 = self._link_pos(self._track)[2]
+        self._z0 = np.asarray(pb.getLinkState(robot, self._track, computeForwardKinematics=1)[0])[2]
 
     def close(self) -> None:
         if self._p is not None:
@@ -257,18 +266,20 @@ class TorqueBulletEnv:
             raise ValueError(f"qpos and qvel must have shape ({self.nq},); got {qpos.shape} and {qvel.shape}")
         for j, q, v in zip(self.q_joints, qpos, qvel):
             self._p.resetJointState(self.robot, j, float(q), float(v))
-        self._potential = self._calc_potential()
+        if self.stale_link_poses:  # resetJointState leaves the cached link poses (and colliders) where they were
+            self._p.getLinkState(self.robot, 0, computeForwardKinematics=1)
+        self._potential = self._read_potential = self._calc_potential()
         frame = self._frame()
         self._obs = self._make_obs([frame] * self.n_stack)
         return self._obs
 
     def _link_pos(self, link: int) -> np.ndarray:
-        return np.asarray(self._p.getLinkState(self.robot, link, computeForwardKinematics=1)[0])
+        return np.asarray(self._p.getLinkState(self.robot, link, computeForwardKinematics=self._fk)[0])
 
     def _body_xy(self) -> np.ndarray:
         """spec 2.4: mean x/y over the original's 17 parts: every link of the robot (at its COM, as
         ``BodyPart.pose``) and the floor (at its base position)."""
-        links = self._p.getLinkStates(self.robot, list(range(self.num_links)), computeForwardKinematics=1)
+        links = self._p.getLinkStates(self.robot, list(range(self.num_links)), computeForwardKinematics=self._fk)
         xy = [ls[0][:2] for ls in links] + [self._p.getBasePositionAndOrientation(self.floor)[0][:2]]
         return np.mean(np.asarray(xy), 0)
 
@@ -283,7 +294,10 @@ class TorqueBulletEnv:
         if self.name == "pendulum":
             theta = self._p.getJointState(self.robot, self._joint_index["hinge"])[0]
             return float(np.cos(theta)), 0.0, True
-        potential = self._calc_potential()
+        if self.late_progress:  # the potential of the previous step's readout (spec 2.4)
+            potential, self._read_potential = self._read_potential, self._calc_potential()
+        else:
+            potential = self._calc_potential()
         progress = potential - self._potential
         self._potential = potential
         z = self._link_pos(self._track)[2]
@@ -299,7 +313,7 @@ class TorqueBulletEnv:
             c, s = np.cos(th), np.sin(th)
             return {"ground_truth": np.array([x, vx, c, s, thd], np.float32),
                     "position": np.array([x, c, s], np.float32)}
-        ls = pb.getLinkState(self.robot, self._track, computeLinkVelocity=1, computeForwardKinematics=1)
+        ls = pb.getLinkState(self.robot, self._track, computeLinkVelocity=1, computeForwardKinematics=self._fk)
         z = ls[0][2]
         roll, pitch, yaw = _rpy(ls[1])
         rot = np.array([[np.cos(-yaw), -np.sin(-yaw), 0], [np.sin(-yaw), np.cos(-yaw), 0], [0, 0, 1]])
