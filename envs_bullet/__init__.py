@@ -7,7 +7,7 @@ parity issues; nothing on the training path imports this package.
 ``envs_bullet.torque``: ``TorqueBulletEnv(name, mode)``, the original pendulum swing-up and half-cheetah on
 PyBullet (numpy in and out, the MJX env's observation contract, ``get_state``/``set_state`` in MuJoCo's
 coordinates, ``render_full`` with PyBullet's segmentation mask); ``model_parity(name)``, both engines' reading of
-the shared MJCF file compared to 1e-6; ``make_aligned_mjx``, MJX with PyBullet's link damping and joint limits
-emulated (parity studies only). ``scripts/parity_torque.py`` writes the report of ``docs/parity/``. Needs the
+the shared MJCF file compared to 1e-6 (PyBullet's link damping, limits and contacts on MJX are
+``envs_mjx.physics``, the shipped default). ``scripts/parity_torque.py`` writes the report of ``docs/parity/``. Needs the
 ``bullet`` extra (pybullet) and opencv-python-headless (the original's resize).
 """

@@ -42,7 +42,7 @@ import pybullet_data
 MODES = ("srl", "task")
 PHYSICS_DT = 0.0165  # spec 2.2
 GRAVITY = 9.8
-BULLET_LINK_DAMPING = 0.04  # btMultiBody's default linear/angular damping (pybullet docs of changeDynamics)
+BULLET_LINK_DAMPING = 0.04  # btMultiBody's default linear/angular damping (envs_mjx.physics emulates it on MJX)
 FLOOR_SDF = "plane_stadium.sdf"
 FLOOR_FRICTION, FLOOR_RESTITUTION, FLOOR_RGBA = 0.8, 0.5, (1.0, 1.0, 1.0, 0.8)  # spec 2.2 (scene_stadium)
 BODY_FRICTION = 0.4  # bullet_envs' half_cheetah.xml (and the body geoms of our file)
@@ -645,79 +645,3 @@ def model_parity(name: str, num_configs: int = 3, seed: int = 0) -> dict:
     checks = {k: {"max_abs_err": max(v), "n": len(v), "ok": bool(max(v) <= PARITY_TOL)} for k, v in errs.items()}
     return {"checks": checks, "ok": all(c["ok"] for c in checks.values()), "tol": PARITY_TOL,
             "notes": sorted(set(notes))}
-
-
-# ------------------------------------------------------------------------ MJX aligned with PyBullet (parity studies)
-def bullet_damping_forces(model, data, k: float):
-    """``xfrc_applied`` that reproduces btMultiBody's link damping: on every body, at its COM, the force
-    ``-m v (k + k |v|)`` and the torque ``-R (I (R^T w)) (k + k |w|)`` (v: COM velocity, w: angular velocity,
-    R: inertial frame, I: principal inertia), computed from the current state as Bullet does before each step.
-    ``model``/``data``: an MJX model and data (the MuJoCo equivalent of ``link_damping=k`` in PyBullet)."""
-    import jax.numpy as jnp
-    from mujoco import mjx
-
-    d = mjx.kinematics(model, data)
-    d = mjx.com_pos(model, d)
-    d = mjx.com_vel(model, d)
-    rot, lin = d.cvel[:, :3], d.cvel[:, 3:]
-    v = lin + jnp.cross(rot, d.xipos - d.subtree_com[model.body_rootid])
-    w_local = jnp.einsum("bji,bj->bi", d.ximat, rot)
-    speed_v = jnp.linalg.norm(v, axis=-1, keepdims=True)
-    speed_w = jnp.linalg.norm(w_local, axis=-1, keepdims=True)
-    force = -model.body_mass[:, None] * v * (k + k * speed_v)
-    torque_local = model.body_inertia * w_local * (k + k * speed_w)
-    torque = -jnp.einsum("bij,bj->bi", d.ximat, torque_local)
-    return jnp.concatenate([force, torque], -1).at[0].set(0.0)
-
-
-BULLET_ERP = 0.2  # PyBullet's default ERP of non-contact constraints (joint limits), measured
-
-
-def bullet_limit_solref(timestep: float, dmax: float = 0.9999) -> tuple[np.ndarray, np.ndarray]:
-    """``solreflimit``/``solimplimit`` under which MuJoCo's joint limit is PyBullet's: a unilateral constraint that
-    sets the velocity into the limit to ``-erp * violation / dt`` (hard, impedance ``dmax`` ~ 1). MuJoCo's reference
-    acceleration ``-B v - K imp r`` equals that for ``B = 1 / dt``, ``K imp = erp / dt^2``; direct (negative) solref
-    gives ``B = -solref[1] / dmax``, ``K = -solref[0] / dmax^2``."""
-    k, b = BULLET_ERP / timestep**2, 1.0 / timestep
-    return np.array([-k * dmax, -b * dmax]), np.array([dmax, dmax, 0.001, 0.5, 2.0])
-
-
-def make_aligned_mjx(name: str, mode: str = "srl", damping: float | None = None, bullet_limits: bool = False,
-                     **options):
-    """The shipped MJX env (``envs_mjx.make(name, mode, **options)``), or a variant aligned with PyBullet through
-    env-level changes only (for parity studies; the shipped env is unchanged): ``damping`` adds PyBullet's link
-    damping as body forces at every physics sub-step; ``bullet_limits`` gives every limited joint the
-    solref/solimp of ``bullet_limit_solref``."""
-    import jax
-    from mujoco import mjx
-
-    import envs_mjx
-
-    env = envs_mjx.make(name, mode=mode, **options)
-    if damping is None and not bullet_limits:
-        return env
-    base = type(env)
-
-    class Aligned(base):
-        def _physics_step(self, data, ctrl):
-            if damping is None:
-                return super()._physics_step(data, ctrl)
-            data = data.replace(ctrl=ctrl)
-
-            def sub(d, _):
-                d = d.replace(xfrc_applied=bullet_damping_forces(self.model, d, damping))
-                return mjx.step(self.model, d), None
-
-            data, _ = jax.lax.scan(sub, data, None, length=self.config.substeps)
-            return mjx.kinematics(self.model, data)
-
-    Aligned.__name__ = f"{base.__name__}BulletAligned"
-    out = Aligned(env.config)
-    if bullet_limits:
-        mj = out.mj_model
-        solref, solimp = bullet_limit_solref(mj.opt.timestep)
-        for j in range(mj.njnt):
-            if mj.jnt_limited[j]:
-                mj.jnt_solref[j], mj.jnt_solimp[j] = solref, solimp
-        out.model = mjx.put_model(mj, impl="jax")
-    return out
