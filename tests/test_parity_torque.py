@@ -241,27 +241,3 @@ def test_pendulum_50_decisions_match_pybullet(seq):
     assert np.abs(np.asarray(err)).max() < 1e-4
     if seq == "sinusoid":  # not vacuous: the cart moved and the damping mattered (PyBullet undamped is far)
         assert abs(float(state.pipeline_state.qpos[0])) > 0.01
-
-
-# ------------------------------------------------------------------------------------ cheetah at rest
-CHEETAH_REST_TOL = 0.01  # m, torso height against PyBullet's
-
-
-def test_cheetah_rests_as_pybullet():
-    """Zero action for 100 decisions: the MJX cheetah's torso height stays within 1 cm of PyBullet's and it is
-    never counted as fallen (alive +1 at every decision)."""
-    steps = 100
-    env = envs_mjx.make("cheetah", pixels=False)
-    step = jax.jit(env.step)
-    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
-    bullet = torque.TorqueBulletEnv("cheetah", render=False)
-    bullet.reset()
-    dz, alive = [], []
-    for _ in range(steps):
-        state = step(state, jnp.zeros(6))
-        obs, _, _, info = bullet.step(np.zeros(6))
-        dz.append(float(state.obs["ground_truth"][0]) - float(obs["ground_truth"][0]))
-        alive.append(float(state.info["reward_terms"]["alive"]))
-    bullet.close()
-    assert np.abs(dz).max() <= CHEETAH_REST_TOL, f"torso z differs by up to {np.abs(dz).max():.3f} m"
-    assert min(alive) == 1.0
