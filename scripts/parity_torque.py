@@ -5,7 +5,7 @@
 
 Both engines read the same MJCF file (``envs_mjx/assets/NAME.xml``). The script
 
-1. compares the two engines' reading of the model (``envs_bullet.torque.model_parity``: masses, inertias, joints,
+1. compares the two engines' reading of the model (``envs_bullet.model_parity.model_parity``: masses, inertias, joints,
    geoms, actuators, camera; must agree to 1e-6);
 2. runs the same action sequences from the same initial state (srl mode: pendulum hinge 3.1415, cheetah at its
    MJCF pose) in both: ``zero``, ``random`` (uniform in [-1, 1], seeded), ``sinusoid`` (pendulum 0.3 cos(2 pi t/20),
@@ -56,7 +56,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs_mjx  # noqa: E402
-from envs_bullet import torque  # noqa: E402
+from envs_bullet import model_parity, torque  # noqa: E402
 from xsrl_jax.evaluate import cheetah_gait, pendulum_swingup  # noqa: E402
 
 VARIANTS = {
@@ -335,7 +335,7 @@ def main(argv=None) -> dict:
         timings[key] = round(timings.get(key, 0.0) + now - tick, 1)
         tick = now
 
-    report["model_parity"] = torque.model_parity(name)
+    report["model_parity"] = model_parity.model_parity(name)
     lap("model_parity")
 
     plain = {**PLAIN, **(CHEETAH_PLAIN if name == "cheetah" else {})}

@@ -17,14 +17,14 @@ import pytest
 
 import pybullet  # noqa: F401  (pinned in the lock file: a missing one is an error, not a skip)
 import envs_mjx
-from envs_bullet import torque
+from envs_bullet import model_parity, torque
 
 NAMES = ["pendulum", "cheetah"]
 
 
 @pytest.fixture(scope="module", params=NAMES)
 def parity(request):
-    return request.param, torque.model_parity(request.param, num_configs=2)
+    return request.param, model_parity.model_parity(request.param, num_configs=2)
 
 
 # ---------------------------------------------------------------------------------------------------- model parity
@@ -58,7 +58,7 @@ def test_view_matrix_tracks_the_body():
     q = np.zeros(env.nq)
     q[0], q[1] = 0.7, -0.2
     env.set_state(q, np.zeros(env.nq))
-    eye, rot = torque._view_to_pose(env.view_matrix())
+    eye, rot = model_parity.view_to_pose(env.view_matrix())
     torso = env._link_pos(env._track)
     np.testing.assert_allclose(eye, [torso[0], torso[1] - 2.0, 1.0], atol=1e-6)  # spec 2.3
     np.testing.assert_allclose(rot, [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-6)  # columns: x, up = z, back = -y
