@@ -21,7 +21,13 @@ LEGS = ("bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot")
 @dataclasses.dataclass(frozen=True)
 class CheetahConfig(TorqueConfig):
     substeps: int = 4  # spec 2.2: 0.0165 s in 4 sub-steps
-    contacts: str = "bullet"  # 'bullet': hard floor contacts as Bullet's (envs_mjx.physics); 'mujoco': the file's
+    # PyBullet's damping, hard limits and hard contacts are options here, not yet the default: with all three the
+    # zero-action cheetah rests at PyBullet's torso height (0.304 m) for ~10 decisions but sinks to 0.252 m (below
+    # the alive threshold 0.3) within 100, earlier than plain MuJoCo does (~75 decisions); with MuJoCo's contacts it
+    # buckles within 10. Turn them on with link_damping=0.04, joint_limits='bullet', contacts='bullet'.
+    link_damping: float = 0.0
+    joint_limits: str = "mujoco"
+    contacts: str = "mujoco"  # 'bullet': hard floor contacts with Bullet's ERP 0.9 (envs_mjx.physics); 'mujoco'
     stale_link_poses: bool = True  # spec 2.4: the original reads link poses one sub-step behind the joints
     late_progress: bool = True  # spec 2.4: the original's progress term is one physics step late
 
