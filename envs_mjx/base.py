@@ -7,12 +7,12 @@ pure, jittable and vmappable. One ``step`` is one decision of the original code 
 ``obs['pixels']: uint8[9, 64, 64]``. At reset the reset frame is repeated three times.
 
 ``state.obs`` is a dict: ``pixels``, ``ground_truth``, ``time`` (decisions taken in this episode) and, where the env
-has one, ``position``. ``state.info`` (an :class:`EnvInfo`) holds the counters (``steps``, ``horizon``, ``score``, ``nan_resets``, ...),
-the agent's key and ``last_obs``: the observation the step produced before an automatic reset replaced it (equal to
-``obs`` on every other step), which is what a learner must use as o_{t+1} when ``done``, and ``last``: the
-episode counters before that reset (the finished episode's length, score and return when ``done``). The envs with
-physics add (a :class:`PhysicsInfo`) ``reward_terms``, the last physics step's reward terms, ``late_terms`` and
-the env's ``physics_info`` (the cheetah's ``feet_contact``).
+has one, ``position``. ``state.info`` (an :class:`EnvInfo`) holds the counters (``steps``, ``horizon``, ``score``,
+``nan_resets``, ...), the agent's key and ``last_obs``: the observation the step produced before an automatic reset
+replaced it (equal to ``obs`` on every other step), which is what a learner must use as o_{t+1} when ``done``, and
+``last``: the episode counters before that reset (the finished episode's length, score and return when ``done``).
+The envs with physics add (a :class:`PhysicsInfo`) ``reward_terms``, the last physics step's reward terms,
+``late_terms`` and the env's ``physics_info`` (the cheetah's ``feet_contact``).
 
 The envs with physics build and check states through public methods: ``state_at(qpos, qvel)`` (a fresh state with its
 observation), ``step_trace(state, action)`` (a decision and every physics step's qpos, qvel and reward terms) and
