@@ -13,7 +13,7 @@
 
 ``workers=0`` steps all envs in this process; ``workers=k > 0`` gives each of k processes (``multiprocessing``,
 spawn) a contiguous slice of the envs, driven through pipes; both give identical numbers (each env owns its RNGs).
-``DEFAULT_WORKERS`` is the faster of the two on the project's 2-core CPU box at B = 32 (measured by
+``DEFAULT_WORKERS`` is the faster of the two on a 2-core CPU at B = 32 (measured by
 ``scripts/bench_maze_bullet.py``, numbers in ``docs/bench/maze_bullet_cpu.json``).
 """
 
@@ -25,8 +25,8 @@ import numpy as np
 
 from envs_bullet import maze
 
-# docs/bench/maze_bullet_cpu.json, B = 32 on the shared 2-core box (other jobs running, load 2-5): in-process
-# ~255 agent-steps/s, 2 workers ~220; with the box idle 2 workers were ~1.9x faster (pass workers=2 there)
+# in-process by default: on a loaded 2-core CPU worker processes were slower, on an idle one faster
+# (BENCHMARKS.md, "The maze's two twins"; docs/bench/maze_bullet_cpu.json); pass workers=2 where they pay
 DEFAULT_WORKERS = 0
 STAGGER = 31  # spec 3.1: linspace(maxStep, maxStep + 31, 32)
 

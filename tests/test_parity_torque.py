@@ -131,7 +131,7 @@ REFERENCE = os.path.join(os.path.dirname(__file__), "data", "reference")
 
 @pytest.mark.parametrize("name", NAMES)
 def test_initial_frame_is_the_originals(name):
-    """The env's first observation frame equals the original's (shared/spec/reference, 64x64 upscaled 4x)."""
+    """The env's first observation frame equals the original's (tests/data/reference, 64x64 upscaled 4x)."""
     path = os.path.join(REFERENCE, f"{name}_init.png")
     assert os.path.isfile(path), f"reference frame {path} is missing (it must not be skipped)"
     import imageio.v2 as imageio

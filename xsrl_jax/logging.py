@@ -2,7 +2,7 @@
 
 Layout of ``run_dir``::
 
-    events.out.tfevents.*        TensorBoard event files (one per RunLogger session)
+    events.out.tfevents.*        TensorBoard event files (one per RunLogger, i.e. per start or resume)
     metrics.jsonl                one {"step": .., **values} line per ``scalars`` call, appended across resumes
     text.jsonl                   one {"tag": .., "text": .., "step": ..} line per ``text`` call
     images/{tag}_{step:08d}.png  ('/' in tags replaced by '_')
@@ -79,7 +79,7 @@ class RunLogger:
     """Scalars / images / videos / text to TensorBoard and to plain files in ``run_dir``.
 
     ``resume_step``: when resuming from a checkpoint at that step, TensorBoard is told to purge the events of the
-    earlier session at steps >= ``resume_step`` (tensorboardX ``purge_step``).
+    earlier run at steps >= ``resume_step`` (tensorboardX ``purge_step``).
     """
 
     def __init__(self, run_dir: str | os.PathLike, tensorboard: bool = True, resume_step: int | None = None):
@@ -90,7 +90,7 @@ class RunLogger:
         if tensorboard:
             from tensorboardX import SummaryWriter
 
-            # tensorboardX names event files by the second and opens them with 'wb': a session restarted within the
+            # tensorboardX names event files by the second and opens them with 'wb': a run restarted within the
             # same second would truncate the previous one's events, hence a unique suffix
             self._writer = SummaryWriter(
                 logdir=self.run_dir, purge_step=resume_step, flush_secs=30,
