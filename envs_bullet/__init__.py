@@ -9,8 +9,9 @@ JAX maze's ``Offers``), for ``xsrl_jax.train env=maze_bullet``.
 
 ``envs_bullet.torque``: ``TorqueBulletEnv(name, mode)``, the original pendulum swing-up and half-cheetah on
 PyBullet (numpy in and out, the MJX env's observation contract, ``get_state``/``set_state`` in MuJoCo's
-coordinates, ``render_full`` with PyBullet's segmentation mask); ``model_parity(name)``, both engines' reading of
-the shared MJCF file compared to 1e-6; ``make_aligned_mjx``, MJX with PyBullet's link damping and joint limits
-emulated (parity studies only). ``scripts/parity_torque.py`` writes the report of ``docs/parity/``. Needs the
-``bullet`` extra (pybullet) and opencv-python-headless (the original's resize).
+coordinates, ``render_full`` with PyBullet's segmentation mask); ``envs_bullet.model_parity.model_parity(name)``,
+both engines' reading of the shared MJCF file compared to 1e-6 (PyBullet's link damping, limits and contacts on MJX
+are ``envs_mjx.physics``: the pendulum's default, the cheetah's options). ``scripts/parity_torque.py`` writes the
+parity report (``--out docs/parity``: the committed one). Needs the ``bullet`` extra (pybullet) and
+opencv-python-headless (the original's resize).
 """

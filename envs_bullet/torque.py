@@ -42,7 +42,7 @@ import pybullet_data
 MODES = ("srl", "task")
 PHYSICS_DT = 0.0165  # spec 2.2
 GRAVITY = 9.8
-BULLET_LINK_DAMPING = 0.04  # btMultiBody's default linear/angular damping (pybullet docs of changeDynamics)
+BULLET_LINK_DAMPING = 0.04  # btMultiBody's default linear/angular damping (envs_mjx.physics emulates it on MJX)
 FLOOR_SDF = "plane_stadium.sdf"
 FLOOR_FRICTION, FLOOR_RESTITUTION, FLOOR_RGBA = 0.8, 0.5, (1.0, 1.0, 1.0, 0.8)  # spec 2.2 (scene_stadium)
 BODY_FRICTION = 0.4  # bullet_envs' half_cheetah.xml (and the body geoms of our file)
@@ -145,12 +145,18 @@ class TorqueBulletEnv:
       deterministic: ``deterministicOverlappingPairs=1`` (see the module docstring).
       link_damping: None keeps PyBullet's default link damping (0.04, the original); a number sets
         ``linearDamping`` and ``angularDamping`` of every link (0 = undamped, as MuJoCo).
+      stale_link_poses: read link poses as the original does, without PyBullet's forward-kinematics refresh (they
+        lag one physics sub-step behind the joints, and so do the colliders of the next step); None: the
+        cheetah's original readout (True), the pendulum's joint-state readout (False).
+      late_progress: the cheetah's progress term one physics step late, as the original's (0 on the first step
+        after a reset).
     """
 
     def __init__(self, name: str, mode: str = "srl", seed: int = 0, *, render: bool = True,
                  deterministic: bool = True, link_damping: float | None = None, srl_horizon: int = 500,
                  task_horizon: int = 250, terminate_on_fall: bool = True, action_repeat: int = 4, n_stack: int = 3,
-                 render_size: int = 96, image_size: int = 64):
+                 render_size: int = 96, image_size: int = 64, stale_link_poses: bool | None = None,
+                 late_progress: bool = True):
         if name not in SPECS:
             raise ValueError(f"unknown env {name!r}; valid names: {names()}")
         if mode not in MODES:
@@ -161,6 +167,9 @@ class TorqueBulletEnv:
             raise ValueError(f"link_damping must be >= 0 or None, got {link_damping}")
         self.name, self.mode, self.spec = name, mode, SPECS[name]
         self.render_enabled, self.deterministic, self.link_damping = render, deterministic, link_damping
+        self.stale_link_poses = (name == "cheetah") if stale_link_poses is None else bool(stale_link_poses)
+        self._fk = int(not self.stale_link_poses)
+        self.late_progress = late_progress
         self.horizon = srl_horizon if mode == "srl" else task_horizon
         self.terminate_on_fall = terminate_on_fall
         self.action_repeat, self.n_stack = action_repeat, n_stack
@@ -213,7 +222,7 @@ class TorqueBulletEnv:
         self._lo, self._hi = np.array([v[0] for v in lim]), np.array([v[1] for v in lim])
         self._track = self._link_index[spec.track]
         self._state0 = pb.saveState()
-        self._z0 = self._link_pos(self._track)[2]
+        self._z0 = np.asarray(pb.getLinkState(robot, self._track, computeForwardKinematics=1)[0])[2]
 
     def close(self) -> None:
         if self._p is not None:
@@ -257,18 +266,20 @@ class TorqueBulletEnv:
             raise ValueError(f"qpos and qvel must have shape ({self.nq},); got {qpos.shape} and {qvel.shape}")
         for j, q, v in zip(self.q_joints, qpos, qvel):
             self._p.resetJointState(self.robot, j, float(q), float(v))
-        self._potential = self._calc_potential()
+        if self.stale_link_poses:  # resetJointState leaves the cached link poses (and colliders) where they were
+            self._p.getLinkState(self.robot, 0, computeForwardKinematics=1)
+        self._potential = self._read_potential = self._calc_potential()
         frame = self._frame()
         self._obs = self._make_obs([frame] * self.n_stack)
         return self._obs
 
     def _link_pos(self, link: int) -> np.ndarray:
-        return np.asarray(self._p.getLinkState(self.robot, link, computeForwardKinematics=1)[0])
+        return np.asarray(self._p.getLinkState(self.robot, link, computeForwardKinematics=self._fk)[0])
 
     def _body_xy(self) -> np.ndarray:
         """spec 2.4: mean x/y over the original's 17 parts: every link of the robot (at its COM, as
         ``BodyPart.pose``) and the floor (at its base position)."""
-        links = self._p.getLinkStates(self.robot, list(range(self.num_links)), computeForwardKinematics=1)
+        links = self._p.getLinkStates(self.robot, list(range(self.num_links)), computeForwardKinematics=self._fk)
         xy = [ls[0][:2] for ls in links] + [self._p.getBasePositionAndOrientation(self.floor)[0][:2]]
         return np.mean(np.asarray(xy), 0)
 
@@ -283,7 +294,10 @@ class TorqueBulletEnv:
         if self.name == "pendulum":
             theta = self._p.getJointState(self.robot, self._joint_index["hinge"])[0]
             return float(np.cos(theta)), 0.0, True
-        potential = self._calc_potential()
+        if self.late_progress:  # the potential of the previous step's readout (spec 2.4)
+            potential, self._read_potential = self._read_potential, self._calc_potential()
+        else:
+            potential = self._calc_potential()
         progress = potential - self._potential
         self._potential = potential
         z = self._link_pos(self._track)[2]
@@ -299,7 +313,7 @@ class TorqueBulletEnv:
             c, s = np.cos(th), np.sin(th)
             return {"ground_truth": np.array([x, vx, c, s, thd], np.float32),
                     "position": np.array([x, c, s], np.float32)}
-        ls = pb.getLinkState(self.robot, self._track, computeLinkVelocity=1, computeForwardKinematics=1)
+        ls = pb.getLinkState(self.robot, self._track, computeLinkVelocity=1, computeForwardKinematics=self._fk)
         z = ls[0][2]
         roll, pitch, yaw = _rpy(ls[1])
         rot = np.array([[np.cos(-yaw), -np.sin(-yaw), 0], [np.sin(-yaw), np.cos(-yaw), 0], [0, 0, 1]])
@@ -407,303 +421,3 @@ class TorqueBulletEnv:
         info = {"steps": self._steps, "score": self._score, "episode_return": self._return, "progress": progress,
                 "truncation": float(timeout and not fell), "alive": bool(alive)}
         return self._obs, float(reward), bool(timeout or fell), info
-
-
-# ---------------------------------------------------------------------------------------------------- model parity
-PARITY_TOL = 1e-6  # PyBullet parses the MJCF numbers as float32 (relative error <= 6e-8), MuJoCo as float64
-
-
-def _mat(quat_xyzw) -> np.ndarray:
-    return np.asarray(p.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
-
-
-def _capsule_distance(point: np.ndarray, pos: np.ndarray, mat: np.ndarray, size: np.ndarray) -> float:
-    """Distance from ``point`` to the surface of a MuJoCo capsule (radius size[0], half-length size[1])."""
-    local = mat.T @ (point - pos)
-    z = np.clip(local[2], -size[1], size[1])
-    return float(np.linalg.norm(local - np.array([0.0, 0.0, z])) - size[0])
-
-
-def _view_to_pose(view) -> tuple[np.ndarray, np.ndarray]:
-    """Camera position and frame (columns x right, y up, z back: MuJoCo's cam_xmat) of an OpenGL view matrix."""
-    v = np.asarray(view, np.float64).reshape(4, 4, order="F")  # pybullet matrices are column-major
-    rot = v[:3, :3].T
-    return -rot @ v[:3, 3], rot
-
-
-def model_parity(name: str, num_configs: int = 3, seed: int = 0) -> dict:
-    """Both engines' reading of ``envs_mjx/assets/{name}.xml``, compared.
-
-    Returns ``{"checks": {check: {"max_abs_err", "n", "ok"}}, "ok": bool, "tol": PARITY_TOL, "notes": [...]}``.
-    Everything is compared at the reset state and at ``num_configs`` random configurations: body masses,
-    inertias and inertial frames; joint types, ranges, damping, friction, armature, stiffness, world axes and
-    anchors; body frames; geoms (PyBullet's visual sizes and frames; the collision shapes through exact
-    closest-point distances to probe spheres, which also covers ``fromto`` capsules, whose frame PyBullet's
-    API does not report); actuator gains, joints and control range; timestep and gravity; floor friction
-    (Bullet multiplies, MuJoCo's floor has priority) and height; the tracking camera's pose and field of view
-    (MJX env's ``camera`` against the original's view and projection matrices).
-    """
-    import mujoco
-    from mujoco import mjx
-
-    import envs_mjx
-
-    env = TorqueBulletEnv(name, render=False)
-    pb, robot = env.client, env.robot
-    m = mujoco.MjModel.from_xml_path(asset_path(name))
-    d = mujoco.MjData(m)
-    menv = envs_mjx.make(name)
-    rng = np.random.RandomState(seed)
-    errs: dict[str, list[float]] = {}
-    notes: list[str] = []
-
-    def add(key, a, b):
-        err = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))
-        errs.setdefault(key, []).append(float(err.max()) if err.size else 0.0)
-
-    def mj_name(obj, i):
-        return mujoco.mj_id2name(m, obj, i)
-
-    links = env._link_index
-    # ---- bodies: masses, inertias, inertial frames (PyBullet links with the body's name)
-    for b in range(1, m.nbody):
-        bn = mj_name(mujoco.mjtObj.mjOBJ_BODY, b)
-        info = pb.getDynamicsInfo(robot, links[bn])
-        add("body_mass", info[0], m.body_mass[b])
-        add("body_inertia", info[2], m.body_inertia[b])
-        add("body_inertial_pos", info[3], m.body_ipos[b])
-        iq = m.body_iquat[b]
-        add("body_inertial_rot", _mat(info[4]), _mat([iq[1], iq[2], iq[3], iq[0]]))
-    bullet_mass = sum(pb.getDynamicsInfo(robot, j)[0] for j in range(-1, env.num_links))
-    add("total_mass", bullet_mass, m.body_mass.sum())
-    # ---- joints
-    jtype = {int(mujoco.mjtJoint.mjJNT_SLIDE): p.JOINT_PRISMATIC, int(mujoco.mjtJoint.mjJNT_HINGE): p.JOINT_REVOLUTE}
-    for j in range(m.njnt):
-        jn = mj_name(mujoco.mjtObj.mjOBJ_JOINT, j)
-        info = pb.getJointInfo(robot, env._joint_index[jn])
-        add("joint_type", info[2] != jtype[int(m.jnt_type[j])], 0)
-        lo, hi = info[8], info[9]
-        if m.jnt_limited[j]:
-            add("joint_range", (lo, hi), m.jnt_range[j])
-        else:
-            add("joint_range", lo <= hi, 0)  # PyBullet: lower > upper = no limit
-        dof = m.jnt_dofadr[j]
-        add("joint_damping", info[6], m.dof_damping[dof])
-        add("joint_friction", info[7], m.dof_frictionloss[dof])
-        add("joint_armature", 0.0, m.dof_armature[dof])  # PyBullet has no armature
-        add("joint_stiffness", 0.0, m.jnt_stiffness[j])  # nor joint springs
-    # ---- actuators: the original's torque control against the MJCF motors
-    for k in range(m.nu):
-        add("actuator_joint", mj_name(mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[k, 0]) != env.spec.actuated[k], 0)
-        add("actuator_gain", m.actuator_gear[k, 0], env.gains[k])
-        add("actuator_ctrlrange", m.actuator_ctrlrange[k], (-1.0, 1.0))
-    add("actuator_count", m.nu, env.action_size)
-    # ---- physics options
-    params = pb.getPhysicsEngineParameters()
-    add("timestep", menv.mj_model.opt.timestep * menv.config.substeps, params["fixedTimeStep"])
-    add("substeps", menv.config.substeps, params["numSubSteps"])
-    add("gravity", m.opt.gravity, [params[f"gravityAcceleration{a}"] for a in "XYZ"])
-    # ---- friction against the floor: Bullet multiplies the two, MuJoCo takes the floor's (priority)
-    floor_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-    floor_mu = pb.getDynamicsInfo(env.floor, -1)[1]
-    contact_geoms = [g for g in range(m.ngeom) if g != floor_geom
-                     and (m.geom_contype[g] & m.geom_conaffinity[floor_geom]
-                          or m.geom_conaffinity[g] & m.geom_contype[floor_geom])]
-    for g in contact_geoms:
-        bn = mj_name(mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g])
-        mu_mj = (m.geom_friction[floor_geom, 0] if m.geom_priority[floor_geom] > m.geom_priority[g]
-                 else max(m.geom_friction[floor_geom, 0], m.geom_friction[g, 0]))
-        add("floor_friction", pb.getDynamicsInfo(robot, links[bn])[1] * floor_mu, mu_mj)
-    if not contact_geoms:
-        notes.append("no geom collides with the floor in MuJoCo (contype/conaffinity 0): friction not compared")
-    # ---- probes for closest-point distances
-    sphere = pb.createCollisionShape(p.GEOM_SPHERE, radius=0.01)
-    probe = pb.createMultiBody(0, sphere, basePosition=[0, 0, 5])
-    probe_r = 0.01
-
-    def bullet_distance(body, link, point):
-        pb.resetBasePositionAndOrientation(probe, point.tolist(), [0, 0, 0, 1])
-        cps = pb.getClosestPoints(body, probe, 2.0, link, -1)
-        return min(c[8] for c in cps) + probe_r if cps else np.inf
-
-    # floor: plane at z = 0 in both
-    for x, y in rng.uniform(-3, 3, (3, 2)):
-        pt = np.array([x, y, 0.3])
-        add("floor_height", bullet_distance(env.floor, -1, pt), pt[2] - m.geom_pos[floor_geom, 2])
-    # ---- configurations
-    nq = m.nq
-    configs = [env.init_qpos_qvel()[0]]
-    for _ in range(num_configs):
-        q = np.zeros(nq)
-        for j in range(m.njnt):
-            adr = m.jnt_qposadr[j]
-            if m.jnt_limited[j]:
-                q[adr] = rng.uniform(*m.jnt_range[j])
-            else:
-                q[adr] = rng.uniform(-np.pi, np.pi) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE \
-                    else rng.uniform(-1.0, 1.0)
-        configs.append(q)
-    vis_by_body: dict[str, list] = {}
-    for vs in pb.getVisualShapeData(robot):
-        vis_by_body.setdefault(pb.getJointInfo(robot, vs[1])[12].decode(), []).append(vs)
-    for s in env.statics:
-        vis_by_body[pb.getBodyInfo(s)[0].decode()] = list(pb.getVisualShapeData(s))
-    static_ids = {pb.getBodyInfo(s)[0].decode(): s for s in env.statics}
-    for q in configs:
-        env.set_state(q, np.zeros(nq))
-        d.qpos[:] = q
-        mujoco.mj_forward(m, d)
-        for b in range(1, m.nbody):
-            ls = pb.getLinkState(robot, links[mj_name(mujoco.mjtObj.mjOBJ_BODY, b)], computeForwardKinematics=1)
-            add("body_frame_pos", ls[4], d.xpos[b])
-            add("body_frame_rot", _mat(ls[5]), d.xmat[b].reshape(3, 3))
-            add("body_com", ls[0], d.xipos[b])
-        for j in range(m.njnt):
-            idx = env._joint_index[mj_name(mujoco.mjtObj.mjOBJ_JOINT, j)]
-            ls = pb.getLinkState(robot, idx, computeForwardKinematics=1)
-            axis = _mat(ls[5]) @ np.asarray(pb.getJointInfo(robot, idx)[13])
-            add("joint_axis_world", axis, d.xaxis[j])
-            anchor = np.asarray(ls[4])  # PyBullet: the child link frame, after the joint's motion
-            if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE:  # MuJoCo: the anchor before the slide's displacement
-                anchor = anchor - axis * q[m.jnt_qposadr[j]]
-            add("joint_anchor_world", anchor, d.xanchor[j])
-        # geoms
-        count: dict[str, int] = {}
-        for g in range(m.ngeom):
-            if g == floor_geom:
-                continue
-            if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
-                notes.append(f"geom {mj_name(mujoco.mjtObj.mjOBJ_GEOM, g)}: only capsules are compared")
-                continue
-            b = m.geom_bodyid[g]
-            if b == 0:  # a worldbody geom: PyBullet makes it a static body of its own (named after the geom)
-                owner = mj_name(mujoco.mjtObj.mjOBJ_GEOM, g)
-                body, link = static_ids[owner], -1
-                frame_pos, frame_rot = np.zeros(3), np.eye(3)
-                same = [g]
-            else:
-                owner = mj_name(mujoco.mjtObj.mjOBJ_BODY, b)
-                body, link = robot, links[owner]
-                ls = pb.getLinkState(robot, link, computeForwardKinematics=1)
-                frame_pos, frame_rot = np.asarray(ls[4]), _mat(ls[5])
-                same = [h for h in range(m.ngeom) if m.geom_bodyid[h] == b]
-            k = count.get(owner, 0)
-            count[owner] = k + 1
-            vs = vis_by_body[owner][k]
-            pos, mat, size = d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3), m.geom_size[g]
-            add("geom_size", (vs[3][0], vs[3][1]), (2 * size[1], size[0]))  # PyBullet: (length, radius)
-            local_pos, local_rot = np.asarray(vs[5]), _mat(vs[6])
-            if np.allclose(local_pos, 0) and np.allclose(local_rot, np.eye(3)) and not (
-                    np.allclose(m.geom_pos[g], 0) and np.allclose(m.geom_quat[g], [1, 0, 0, 0])):
-                # a fromto capsule: PyBullet keeps its end points inside the shape (btMultiSphereShape), the
-                # visual frame is the body frame; its pose is checked by the probe distances below
-                pass
-            else:
-                if b and not np.allclose(m.body_ipos[b], 0):
-                    notes.append(f"geom {mj_name(mujoco.mjtObj.mjOBJ_GEOM, g)}: visual frame convention "
-                                 "(link or inertial frame) not distinguishable")
-                add("geom_visual_pos", frame_pos + frame_rot @ local_pos, pos)
-                add("geom_visual_rot", frame_rot @ local_rot, mat)
-            # closest-point distances from probe points around the geom (to the link's nearest capsule)
-            offsets = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1), (0.7, 0, 0.5),
-                       (-0.6, 0.3, -0.6)]
-            for off in offsets:
-                off = np.asarray(off, np.float64)
-                local = off * np.array([size[0], size[0], size[1] + size[0]]) + 0.03 * off / np.linalg.norm(off)
-                pt = pos + mat @ local
-                want = min(_capsule_distance(pt, d.geom_xpos[h], d.geom_xmat[h].reshape(3, 3), m.geom_size[h])
-                           for h in same)
-                add("geom_surface_distance", bullet_distance(body, link, pt), want)
-        # camera: the MJX env's tracking camera against the original's view matrix
-        mdata = mjx.put_data(menv.mj_model, d)
-        cam_pos, cam_mat = (np.asarray(x, np.float64) for x in menv.camera(mdata))
-        eye, rot = _view_to_pose(env.view_matrix())
-        add("camera_pos", eye, cam_pos)
-        add("camera_rot", rot, cam_mat)
-    proj = np.asarray(env.projection_matrix(), np.float64).reshape(4, 4, order="F")
-    for fovy in (m.cam_fovy[0], menv.config.fovy):  # the focal length 1 / tan(fovy / 2) of both
-        add("camera_focal", proj[1, 1], 1 / np.tan(np.radians(fovy) / 2))
-    add("camera_aspect", proj[0, 0], proj[1, 1])
-    add("render_size", env.render_size, menv.config.render_size)
-    add("image_size", env.image_size, menv.config.image_size)
-    pb.removeBody(probe)
-    env.close()
-    checks = {k: {"max_abs_err": max(v), "n": len(v), "ok": bool(max(v) <= PARITY_TOL)} for k, v in errs.items()}
-    return {"checks": checks, "ok": all(c["ok"] for c in checks.values()), "tol": PARITY_TOL,
-            "notes": sorted(set(notes))}
-
-
-# ------------------------------------------------------------------------ MJX aligned with PyBullet (parity studies)
-def bullet_damping_forces(model, data, k: float):
-    """``xfrc_applied`` that reproduces btMultiBody's link damping: on every body, at its COM, the force
-    ``-m v (k + k |v|)`` and the torque ``-R (I (R^T w)) (k + k |w|)`` (v: COM velocity, w: angular velocity,
-    R: inertial frame, I: principal inertia), computed from the current state as Bullet does before each step.
-    ``model``/``data``: an MJX model and data (the MuJoCo equivalent of ``link_damping=k`` in PyBullet)."""
-    import jax.numpy as jnp
-    from mujoco import mjx
-
-    d = mjx.kinematics(model, data)
-    d = mjx.com_pos(model, d)
-    d = mjx.com_vel(model, d)
-    rot, lin = d.cvel[:, :3], d.cvel[:, 3:]
-    v = lin + jnp.cross(rot, d.xipos - d.subtree_com[model.body_rootid])
-    w_local = jnp.einsum("bji,bj->bi", d.ximat, rot)
-    speed_v = jnp.linalg.norm(v, axis=-1, keepdims=True)
-    speed_w = jnp.linalg.norm(w_local, axis=-1, keepdims=True)
-    force = -model.body_mass[:, None] * v * (k + k * speed_v)
-    torque_local = model.body_inertia * w_local * (k + k * speed_w)
-    torque = -jnp.einsum("bij,bj->bi", d.ximat, torque_local)
-    return jnp.concatenate([force, torque], -1).at[0].set(0.0)
-
-
-BULLET_ERP = 0.2  # PyBullet's default ERP of non-contact constraints (joint limits), measured
-
-
-def bullet_limit_solref(timestep: float, dmax: float = 0.9999) -> tuple[np.ndarray, np.ndarray]:
-    """``solreflimit``/``solimplimit`` under which MuJoCo's joint limit is PyBullet's: a unilateral constraint that
-    sets the velocity into the limit to ``-erp * violation / dt`` (hard, impedance ``dmax`` ~ 1). MuJoCo's reference
-    acceleration ``-B v - K imp r`` equals that for ``B = 1 / dt``, ``K imp = erp / dt^2``; direct (negative) solref
-    gives ``B = -solref[1] / dmax``, ``K = -solref[0] / dmax^2``."""
-    k, b = BULLET_ERP / timestep**2, 1.0 / timestep
-    return np.array([-k * dmax, -b * dmax]), np.array([dmax, dmax, 0.001, 0.5, 2.0])
-
-
-def make_aligned_mjx(name: str, mode: str = "srl", damping: float | None = None, bullet_limits: bool = False,
-                     **options):
-    """The shipped MJX env (``envs_mjx.make(name, mode, **options)``), or a variant aligned with PyBullet through
-    env-level changes only (for parity studies; the shipped env is unchanged): ``damping`` adds PyBullet's link
-    damping as body forces at every physics sub-step; ``bullet_limits`` gives every limited joint the
-    solref/solimp of ``bullet_limit_solref``."""
-    import jax
-    from mujoco import mjx
-
-    import envs_mjx
-
-    env = envs_mjx.make(name, mode=mode, **options)
-    if damping is None and not bullet_limits:
-        return env
-    base = type(env)
-
-    class Aligned(base):
-        def physics_step(self, data, ctrl):
-            if damping is None:
-                return super().physics_step(data, ctrl)
-            data = data.replace(ctrl=ctrl)
-
-            def sub(d, _):
-                d = d.replace(xfrc_applied=bullet_damping_forces(self.model, d, damping))
-                return mjx.step(self.model, d), None
-
-            data, _ = jax.lax.scan(sub, data, None, length=self.config.substeps)
-            return mjx.kinematics(self.model, data)
-
-    Aligned.__name__ = f"{base.__name__}BulletAligned"
-    out = Aligned(env.config)
-    if bullet_limits:
-        mj = out.mj_model
-        solref, solimp = bullet_limit_solref(mj.opt.timestep)
-        for j in range(mj.njnt):
-            if mj.jnt_limited[j]:
-                mj.jnt_solref[j], mj.jnt_solimp[j] = solref, solimp
-        out.model = mjx.put_model(mj, impl="jax")
-    return out

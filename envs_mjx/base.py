@@ -7,10 +7,17 @@ pure, jittable and vmappable. One ``step`` is one decision of the original code 
 ``obs['pixels']: uint8[9, 64, 64]``. At reset the reset frame is repeated three times.
 
 ``state.obs`` is a dict: ``pixels``, ``ground_truth``, ``time`` (decisions taken in this episode) and, where the env
-has one, ``position``. ``state.info`` (an :class:`EnvInfo`) holds the counters (``steps``, ``horizon``, ``score``, ``nan_resets``, ...),
-the agent's key and ``last_obs``: the observation the step produced before an automatic reset replaced it (equal to
-``obs`` on every other step), which is what a learner must use as o_{t+1} when ``done``, and ``last``: the
-episode counters before that reset (the finished episode's length, score and return when ``done``).
+has one, ``position``. ``state.info`` (an :class:`EnvInfo`) holds the counters (``steps``, ``horizon``, ``score``,
+``nan_resets``, ...), the agent's key and ``last_obs``: the observation the step produced before an automatic reset
+replaced it (equal to ``obs`` on every other step), which is what a learner must use as o_{t+1} when ``done``, and
+``last``: the episode counters before that reset (the finished episode's length, score and return when ``done``).
+The envs with physics add (a :class:`PhysicsInfo`) ``reward_terms``, the last physics step's reward terms,
+``late_terms`` and the env's ``physics_info`` (the cheetah's ``feet_contact``).
+
+The envs with physics build and check states through public methods: ``state_at(qpos, qvel)`` (a fresh state with its
+observation), ``step_trace(state, action)`` (a decision and every physics step's qpos, qvel and reward terms) and
+``physics_step(data, action, late)`` (one physics step of 0.0165 s: the new data, its reward terms and the late
+terms to pass on).
 
 Finished agents (time limit, NaN state, and in task mode the env's own termination) are reset inside ``step``
 (``step_once``, then ``reset_done`` where ``done``). For batches use :class:`envs_mjx.wrappers.VecEnv`, which resets
@@ -120,6 +127,14 @@ class EnvInfo(TypedDict):
     last: EpisodeCounters  # ditto, the counters (the finished episode's on ``done``)
 
 
+class PhysicsInfo(EnvInfo):
+    """``state.info`` of the envs with physics (pendulum, cheetah): the reward's terms of the last physics step, and
+    the env's ``physics_info`` keys (typed by the env's own subclass, e.g. the cheetah's ``CheetahInfo``)."""
+
+    reward_terms: dict[str, jax.Array]  # float32 each: the last physics step's terms (reward = action_repeat x sum)
+    late_terms: dict[str, jax.Array]  # fresh values of the terms the next physics step reports (``late_terms``)
+
+
 # ------------------------------------------------------------------------------------------- what an env offers
 Controller = Callable[[np.ndarray, int], np.ndarray]  # (ground truth, decision index) -> action in [-1, 1]
 
@@ -216,9 +231,19 @@ class PixelEnv(Env):
         """Initial (qpos, qvel) for the config's mode."""
         raise NotImplementedError
 
-    def physics_reward(self, before: mjx.Data, after: mjx.Data, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Reward of one physics step of the original, and its progress term (0 where the env has none)."""
+    def reward_terms(self, before: mjx.Data, after: mjx.Data, action: jax.Array) -> dict[str, jax.Array]:
+        """The terms of one physics step's reward (their sum is the reward; ``progress``, where the env has it, is
+        what ``score_is_progress`` accumulates)."""
         raise NotImplementedError
+
+    @property
+    def late_terms(self) -> tuple[str, ...]:
+        """Reward terms reported one physics step late, as the original does (0 on the first step after a reset)."""
+        return ()
+
+    def physics_info(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """Extra per-step quantities of the state (e.g. the cheetah's feet contacts), put in ``info``."""
+        return {}
 
     def state_obs(self, data: mjx.Data) -> dict[str, jax.Array]:
         """``ground_truth`` (and ``position`` where defined) of the current state."""
@@ -256,20 +281,56 @@ class PixelEnv(Env):
         return PHYSICS_DT * self.config.action_repeat
 
     # ------------------------------------------------------------------------------------------------------ physics
-    def physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
-        """One physics step of the original (0.0165 s), then kinematics so positions match the new state."""
+    def physics_substep(self, data: mjx.Data) -> mjx.Data:
+        """One MJX step of ``timestep = 0.0165 / substeps`` (a hook: the PyBullet-like envs add their forces)."""
+        return mjx.step(self.model, data)
+
+    @property
+    def fresh_link_poses(self) -> bool:
+        """Whether body poses are recomputed after each physics step (False: they lag one sub-step behind the
+        joints, as PyBullet's link states read without forward kinematics)."""
+        return True
+
+    def _physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        """One physics step of the original (0.0165 s) under ``ctrl``."""
         data = data.replace(ctrl=ctrl)
 
         def sub(d, _):
-            return mjx.step(self.model, d), None
+            return self.physics_substep(d), None
 
         data, _ = jax.lax.scan(sub, data, None, length=self.config.substeps)
-        return mjx.kinematics(self.model, data)
+        return mjx.kinematics(self.model, data) if self.fresh_link_poses else data
+
+    def physics_step(self, data: mjx.Data, action: jax.Array, late: dict[str, jax.Array] | None = None
+                     ) -> tuple[mjx.Data, dict[str, jax.Array], dict[str, jax.Array]]:
+        """One physics step of the original (0.0165 s) under ``action`` (clipped to [-1, 1]).
+
+        Returns the new data, the step's reward terms (as reported: the ``late_terms`` are the previous step's)
+        and the fresh values of the ``late_terms`` to pass as ``late`` to the next step (None: zeros, as after a
+        reset)."""
+        ctrl = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+        new = self._physics_step(data, ctrl)
+        terms = dict(self.reward_terms(data, new, ctrl))
+        fresh = {k: terms[k] for k in self.late_terms}
+        for k in self.late_terms:
+            terms[k] = jnp.zeros_like(terms[k]) if late is None else late[k]
+        return new, terms, fresh
+
+    def data_at(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        """MJX data at (qpos, qvel), forward dynamics computed."""
+        data = mjx.make_data(self.model, impl="jax")
+        data = data.replace(qpos=jnp.asarray(qpos, jnp.float32).reshape(data.qpos.shape),
+                            qvel=jnp.asarray(qvel, jnp.float32).reshape(data.qvel.shape))
+        return mjx.forward(self.model, data)
 
     def _init_data(self, key: jax.Array) -> mjx.Data:
-        qpos, qvel = self.init_qpos_qvel(key)
-        data = mjx.make_data(self.model, impl="jax").replace(qpos=qpos, qvel=qvel)
-        return mjx.forward(self.model, data)
+        return self.data_at(*self.init_qpos_qvel(key))
+
+    def state_at(self, qpos: jax.Array, qvel: jax.Array, key: jax.Array | None = None) -> State:
+        """A fresh episode's state at (qpos, qvel) with its observation (the frame repeated, as at reset);
+        ``key``: the state's PRNG key for later auto-resets (default ``PRNGKey(0)``)."""
+        key = jax.random.PRNGKey(0) if key is None else key
+        return self._state_from_data(self.data_at(qpos, qvel), key, jnp.int32(self.config.horizon), jnp.int32(0))
 
     # ------------------------------------------------------------------------------------------------------ pixels
     def camera(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
@@ -312,14 +373,24 @@ class PixelEnv(Env):
 
     def fresh_state(self, key: jax.Array, init_key: jax.Array, horizon: jax.Array, nan_resets: jax.Array) -> State:
         """A new episode from the initial state of ``init_key``; ``key`` is the agent's key for its later resets."""
-        data = self._init_data(init_key)
+        return self._state_from_data(self._init_data(init_key), key, horizon, nan_resets)
+
+    def _zero_terms(self, data: mjx.Data) -> dict[str, jax.Array]:
+        act = jnp.zeros(self.action_size, jnp.float32)
+        shapes = jax.eval_shape(self.reward_terms, data, data, act)
+        return {k: jnp.zeros(v.shape, jnp.float32) for k, v in shapes.items()}
+
+    def _state_from_data(self, data: mjx.Data, key: jax.Array, horizon: jax.Array, nan_resets: jax.Array) -> State:
         frame = self.render(data)
         pixels = self._stack(jnp.broadcast_to(frame, (self.config.n_stack,) + frame.shape))
         obs = self._obs(data, pixels, jnp.int32(0))
         zero = jnp.zeros((), jnp.float32)
-        info = EnvInfo(rng=key, steps=jnp.int32(0), horizon=horizon, score=zero, episode_return=zero, truncation=zero,
-                       nan=zero, nan_resets=nan_resets, last_obs=obs,
-                       last=EpisodeCounters(steps=jnp.int32(0), score=zero, episode_return=zero))
+        terms = self._zero_terms(data)
+        info = PhysicsInfo(rng=key, steps=jnp.int32(0), horizon=horizon, score=zero, episode_return=zero,
+                           truncation=zero, nan=zero, nan_resets=nan_resets, last_obs=obs,
+                           last=EpisodeCounters(steps=jnp.int32(0), score=zero, episode_return=zero),
+                           reward_terms=terms, late_terms={k: terms[k] for k in self.late_terms},
+                           **{k: jnp.asarray(v, jnp.float32) for k, v in self.physics_info(data).items()})
         return State(pipeline_state=data, obs=obs, reward=zero, done=zero, metrics={}, info=info)
 
     episode_end_keys: ClassVar[tuple[str, ...]] = ("last_obs", "last", "truncation", "nan")
@@ -371,28 +442,44 @@ class PixelEnv(Env):
 
     def step_once(self, state: State, action: jax.Array) -> State:
         """One decision without the reset: ``done`` says whether the episode ended (time, NaN, termination)."""
+        return self._decision(state, action)[0]
+
+    def step_trace(self, state: State, action: jax.Array) -> tuple[State, dict]:
+        """One decision (no automatic reset) and its physics steps: ``qpos`` [action_repeat, nq], ``qvel``
+        [action_repeat, nv] after each physics step, and each step's ``reward_terms`` [action_repeat]."""
+        action = self.check_action(action)
+        return self._decision(state, action, trace=True)
+
+    def _decision(self, state: State, action: jax.Array, trace: bool = False) -> tuple[State, dict]:
         cfg = self.config
         ctrl = jnp.clip(action, -1.0, 1.0)
 
-        def physics(data):
-            new = self.physics_step(data, ctrl)
-            reward, progress = self.physics_reward(data, new, ctrl)
-            return new, reward, progress
+        def physics(carry, render):
+            data, late, progress = carry
+            data, terms, late = self.physics_step(data, ctrl, late)
+            reward = sum(terms.values())
+            if not render:  # the stacked steps' progress is summed below (in the order of the original code)
+                progress = progress + terms.get("progress", jnp.zeros(()))
+            out = {"terms": terms, "progress": terms.get("progress", jnp.zeros(()))}
+            if trace:
+                out.update(qpos=data.qpos, qvel=data.qvel)
+            if render:
+                out["frame"] = self.render(data)
+            return (data, late, progress), (reward, out)
 
-        data, _, prog = physics(state.pipeline_state)  # the frames of the first repeats are discarded
-        progress = prog
-        for _ in range(cfg.action_repeat - cfg.n_stack - 1):
-            data, _, prog = physics(data)
-            progress += prog
-
-        def stacked(data, _):
-            data, reward, prog = physics(data)
-            return data, (self.render(data), reward, prog)
-
-        data, (frames, rewards, progs) = jax.lax.scan(stacked, data, None, length=cfg.n_stack)
-        progress += progs.sum()
+        carry = (state.pipeline_state, state.info["late_terms"], jnp.zeros((), jnp.float32))
+        outs = []
+        if cfg.action_repeat > cfg.n_stack:  # the frames of the first repeats are discarded (spec 2.2)
+            carry, (_, pre) = jax.lax.scan(lambda c, _: physics(c, False), carry, None,
+                                           length=cfg.action_repeat - cfg.n_stack)
+            outs.append(pre)
+        carry, (rewards, stacked) = jax.lax.scan(lambda c, _: physics(c, True), carry, None, length=cfg.n_stack)
+        outs.append(stacked)
+        data, late, progress = carry
+        progress = progress + stacked["progress"].sum()
+        frames = stacked["frame"]
+        terms = jax.tree.map(lambda x: x[-1], stacked["terms"])
         reward = cfg.action_repeat * rewards[-1]  # spec 2.4: 4 x the last physics step's reward
-
         bad = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
         reward = jnp.where(bad, 0.0, reward)
         progress = jnp.where(bad, 0.0, progress)
@@ -413,10 +500,18 @@ class PixelEnv(Env):
             nan=bad.astype(jnp.float32),
             nan_resets=state.info["nan_resets"] + bad.astype(jnp.int32),
             last_obs=obs,
+            reward_terms=terms,
+            late_terms=late,
+            **{k: jnp.asarray(v, jnp.float32) for k, v in self.physics_info(data).items()},
         )
         info["last"] = {k: info[k] for k in ("steps", "score", "episode_return")}
-        return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
-                             done=done.astype(jnp.float32), info=info)
+        new = state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
+                            done=done.astype(jnp.float32), info=info)
+        if not trace:
+            return new, {}
+        out = {k: jnp.concatenate([o[k] for o in outs]) for k in ("qpos", "qvel")}
+        out["reward_terms"] = {k: jnp.concatenate([o["terms"][k] for o in outs]) for k in terms}
+        return new, out
 
 
 @functools.lru_cache(maxsize=None)

@@ -11,19 +11,40 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.base import PHYSICS_DT, EnvConfig, Offers, PixelEnv, RandomStarts, Score, ScriptedTestset
+from envs_mjx.base import PHYSICS_DT, Offers, PhysicsInfo, RandomStarts, Score, ScriptedTestset
+from envs_mjx.physics import CONTACTS, TorqueConfig, TorqueEnv
 
 WALK_TARGET_X = 1000.0  # spec 2.4: walk target (1000, 0)
 ALIVE_Z = (0.3, 2.0)  # spec 2.4: alive = +1 if 0.3 < z_torso < 2.0 else -1
 LEGS = ("bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot")
 
 
+class CheetahInfo(PhysicsInfo):
+    """The cheetah's ``state.info``: the physics envs' keys and its feet contacts."""
+
+    feet_contact: jax.Array  # float32[2]: the back and front foot touch the floor (1) or not (0)
+
+
 @dataclasses.dataclass(frozen=True)
-class CheetahConfig(EnvConfig):
+class CheetahConfig(TorqueConfig):
     substeps: int = 4  # spec 2.2: 0.0165 s in 4 sub-steps
+    # PyBullet's damping, hard limits and hard contacts are options here, not yet the default: with all three the
+    # zero-action cheetah rests at PyBullet's torso height (0.304 m) for ~10 decisions but sinks to 0.252 m (below
+    # the alive threshold 0.3) within 100, earlier than plain MuJoCo does (~75 decisions); with MuJoCo's contacts it
+    # buckles within 10. Turn them on with link_damping=0.04, joint_limits='bullet', contacts='bullet'.
+    link_damping: float = 0.0
+    joint_limits: str = "mujoco"
+    contacts: str = "mujoco"  # 'bullet': hard floor contacts with Bullet's ERP 0.9 (envs_mjx.physics); 'mujoco'
+    stale_link_poses: bool = True  # spec 2.4: the original reads link poses one sub-step behind the joints
+    late_progress: bool = True  # spec 2.4: the original's progress term is one physics step late
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.contacts not in CONTACTS:
+            raise ValueError(f"unknown contacts {self.contacts!r}; valid: {list(CONTACTS)}")
 
 
-class Cheetah(PixelEnv):
+class Cheetah(TorqueEnv):
     """qpos = [rootx, rootz, rooty, bthigh, bshin, bfoot, fthigh, fshin, ffoot]; 6 joint torques."""
 
     xml = "cheetah.xml"
@@ -31,7 +52,7 @@ class Cheetah(PixelEnv):
     config_cls = CheetahConfig
     score_is_progress = True  # spec 6.6: the cheetah is scored by its accumulated progress
 
-    def __init__(self, config: EnvConfig):
+    def __init__(self, config: CheetahConfig):
         super().__init__(config)
         mj = self.mj_model
         self._torso = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, "torso")
@@ -40,6 +61,7 @@ class Cheetah(PixelEnv):
         lo, hi = mj.jnt_range[jnt, 0], mj.jnt_range[jnt, 1]
         self._joint_mid = np.asarray((lo + hi) / 2, np.float32)
         self._joint_half = np.asarray((hi - lo) / 2, np.float32)
+        self._feet = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("bfoot", "ffoot")]
         self._z0 = float(self._qpos0[1] + mj.body_pos[self._torso][2])  # torso z at reset (spec 2.6 z - z_init)
 
     def init_qpos_qvel(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -55,7 +77,18 @@ class Cheetah(PixelEnv):
         xy = 4 * data.xpos[self._torso, :2] + 2 * data.xpos[self._legs, :2].sum(0)
         return xy / 17.0
 
-    def physics_reward(self, before: mjx.Data, after: mjx.Data, action: jax.Array):
+    @property
+    def late_terms(self) -> tuple[str, ...]:
+        return ("progress",) if self.config.late_progress else ()
+
+    def physics_info(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """``feet_contact``: float[2], whether the back and front foot touch the floor (1) or not (0)."""
+        c = data.contact
+        touch = c.dist < 0
+        return {"feet_contact": jnp.stack([jnp.any(touch & ((c.geom1 == g) | (c.geom2 == g)))
+                                           for g in self._feet]).astype(jnp.float32)}
+
+    def reward_terms(self, before: mjx.Data, after: mjx.Data, action: jax.Array) -> dict[str, jax.Array]:
         """spec 2.4: alive + progress + electricity cost, progress = potential_t - potential_{t-1} with
         potential = -dist(body_xy, target) / dt, computed without cancellation."""
         p0, p1 = self._body_xy(before), self._body_xy(after)
@@ -67,7 +100,7 @@ class Cheetah(PixelEnv):
         z = after.xpos[self._torso, 2]
         alive = jnp.where((z > ALIVE_Z[0]) & (z < ALIVE_Z[1]), 1.0, -1.0)
         electricity = -0.1 * jnp.mean(action * action)
-        return alive + progress + electricity, progress
+        return {"alive": alive, "progress": progress, "electricity": electricity}
 
     def terminated(self, data: mjx.Data) -> jax.Array:
         """spec 2.4: in RL (doneAlive) the episode ends when alive < 0."""

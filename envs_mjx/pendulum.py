@@ -10,13 +10,17 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.base import Controller, Offers, PixelEnv, RandomStarts, Score, ScriptedTestset
+from envs_mjx.base import Controller, Offers, RandomStarts, Score, ScriptedTestset
+from envs_mjx.physics import TorqueEnv
 
 SRL_HINGE = 3.1415  # spec 2.5: the fixed start is 3.1415 (not exactly pi), slider 0, at rest
 
 
-class Pendulum(PixelEnv):
-    """qpos = [slider x, hinge theta] (theta = 0 upright); one actuator: slider force 100 * a."""
+class Pendulum(TorqueEnv):
+    """qpos = [slider x, hinge theta] (theta = 0 upright); one actuator: slider force 100 * a.
+
+    By default it moves as PyBullet's pendulum (link damping, hard slider limit: ``envs_mjx.physics``);
+    ``link_damping=0, joint_limits='mujoco'`` is plain MuJoCo."""
 
     xml = "pendulum.xml"
     track_body = "cart"  # spec 2.3: the camera tracks the cart x exactly
@@ -29,9 +33,9 @@ class Pendulum(PixelEnv):
                                      jax.random.uniform(k2, (), minval=-0.3, maxval=0.3)])
         return qpos, jnp.zeros(2, jnp.float32)
 
-    def physics_reward(self, before: mjx.Data, after: mjx.Data, action: jax.Array):
+    def reward_terms(self, before: mjx.Data, after: mjx.Data, action: jax.Array) -> dict[str, jax.Array]:
         """spec 2.4: r = cos(theta) per physics step; no progress term."""
-        return jnp.cos(after.qpos[1]), jnp.zeros(())
+        return {"upright": jnp.cos(after.qpos[1])}
 
     def state_obs(self, data: mjx.Data) -> dict[str, jax.Array]:
         """spec 2.6: ground truth [x, vx, cos th, sin th, th_dot]; position [x, cos th, sin th]."""

@@ -39,7 +39,7 @@ def bench_env(name: str, batch: int, steps: int, repeats: int, parts=("env", "ph
 
     def decision_physics(data, a):
         for _ in range(env.config.action_repeat):
-            data = env.physics_step(data, a)
+            data = env.physics_step(data, a)[0]  # the new data (the reward terms are unused)
         return data
 
     @jax.jit

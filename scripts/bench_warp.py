@@ -51,7 +51,7 @@ def rollout(name: str, batch: int, steps: int = 4):
     def physics(data, acts):
         def decision(d, a):
             for _ in range(env.config.action_repeat):
-                d = env.physics_step(d, a)
+                d = env.physics_step(d, a)[0]
             return d
 
         return jax.lax.scan(lambda d, a: (jax.vmap(decision)(d, a), None), data, acts)[0]

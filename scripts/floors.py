@@ -78,7 +78,7 @@ def counts(name: str, batch: int) -> dict:
         env = venv.env
 
         def physics(state):
-            d = jax.vmap(lambda dd: env.physics_step(dd, jnp.zeros(env.action_size)))(state.pipeline_state)
+            d = jax.vmap(lambda dd: env.physics_step(dd, jnp.zeros(env.action_size))[0])(state.pipeline_state)
             return d.qpos
 
         out["physics_step_x1"] = xla_cost(physics, carry.env_state)  # one of the action_repeat physics steps

@@ -1,12 +1,13 @@
 """Parity of the MJX pendulum and cheetah against the PyBullet originals (``envs_bullet.torque``).
 
-    python scripts/parity_torque.py --env pendulum --json runs/parity/parity_pendulum.json
+    python scripts/parity_torque.py --env pendulum    # writes runs/parity/parity_pendulum.{json,png}
+    python scripts/parity_torque.py --env cheetah     # writes runs/parity/parity_cheetah.{json,png}
 
-(``--json docs/parity/parity_pendulum.json`` refreshes the committed report.)
+(``--out docs/parity`` refreshes the committed report.)
 
 Both engines read the same MJCF file (``envs_mjx/assets/NAME.xml``). The script
 
-1. compares the two engines' reading of the model (``envs_bullet.torque.model_parity``: masses, inertias, joints,
+1. compares the two engines' reading of the model (``envs_bullet.model_parity.model_parity``: masses, inertias, joints,
    geoms, actuators, camera; must agree to 1e-6);
 2. runs the same action sequences from the same initial state (srl mode: pendulum hinge 3.1415, cheetah at its
    MJCF pose) in both: ``zero``, ``random`` (uniform in [-1, 1], seeded), ``sinusoid`` (pendulum 0.3 cos(2 pi t/20),
@@ -17,14 +18,13 @@ Both engines read the same MJCF file (``envs_mjx/assets/NAME.xml``). The script
    (mean abs difference, Pearson correlation), each engine's return (and the cheetah's score, its accumulated
    progress), image agreement (PSNR of the 64x64 observation stacks pooled over the decisions; silhouette IoU at
    96x96 of our renderer's geom-id mask against PyBullet's segmentation mask, after each decision);
-4. separates the causes: ``pairs`` holds ``mjx`` (the shipped env) against ``bullet`` (the original: PyBullet's
-   default link damping 0.04 kept), ``mjx_damped`` (MJX with that damping emulated as body forces,
-   ``envs_bullet.torque.bullet_damping_forces``) and ``mjx_aligned`` (also PyBullet-like hard joint limits,
-   ``envs_bullet.torque.bullet_limit_solref``; the cheetah's with 30 solver iterations) against ``bullet``, and
-   ``mjx`` against ``bullet_undamped`` (``link_damping=0``); ``renderer_same_state`` renders MJX's own states in
-   PyBullet too (both renderers on the same state); ``bullet_nondeterminism`` repeats the random and sinusoid
-   sequences without ``deterministicOverlappingPairs`` (the original's setting) and reports their spread, the
-   tolerance any contact-rich comparison has anyway;
+4. separates the causes: ``pairs`` holds ``mjx`` (the shipped env: PyBullet's link damping, hard joint limits and,
+   for the cheetah, hard contacts and the original's readout, ``envs_mjx.physics``), ``mjx_damped`` (only the link
+   damping) and ``mjx_plain`` (plain MuJoCo, the old default: ``link_damping=0, joint_limits='mujoco'``, ...)
+   against ``bullet`` (the original), and ``mjx_plain`` against ``bullet_undamped`` (``link_damping=0``);
+   ``renderer_same_state`` renders MJX's own states in PyBullet too (both renderers on the same state);
+   ``bullet_nondeterminism`` repeats the random and sinusoid sequences without ``deterministicOverlappingPairs``
+   (the original's setting) and reports their spread, the tolerance any contact-rich comparison has anyway;
 5. writes the JSON, the figure (side-by-side frames, trajectories of a few joints, state errors over time) and
    prints the README tables (``markdown``).
 
@@ -57,18 +57,20 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_bullet import torque  # noqa: E402
 import envs_mjx  # noqa: E402
+from envs_bullet import model_parity, torque  # noqa: E402
 from envs_mjx.cheetah import gait as cheetah_gait  # noqa: E402
 from envs_mjx.pendulum import swingup_controller  # noqa: E402
 
 pendulum_swingup = swingup_controller(envs_mjx.make("pendulum").mj_model)  # the test set's controller
 
 VARIANTS = {
-    "mjx": "the shipped MJX env (envs_mjx.make(name))",
-    "mjx_damped": "MJX + PyBullet's default link damping (0.04) as body forces at every physics sub-step",
-    "mjx_aligned": "mjx_damped + PyBullet-like hard joint limits (direct solref, ERP 0.2)",
+    "mjx": "the shipped MJX env (envs_mjx.make(name)): PyBullet's link damping, hard limits (and contacts, readout)",
+    "mjx_damped": "MJX with PyBullet's link damping only (the model file's soft limits and contacts)",
+    "mjx_plain": "plain MuJoCo (the old default): no link damping, the file's soft limits and contacts",
 }
+PLAIN = {"link_damping": 0.0, "joint_limits": "mujoco"}
+CHEETAH_PLAIN = {"contacts": "mujoco", "stale_link_poses": False, "late_progress": False}
 HORIZONS = (1, 10, 50, 250)
 FIG_TIMES = (0, 10, 50, 100, 250)
 RANDOM_SEED = 0
@@ -77,10 +79,9 @@ RANDOM_SEED = 0
 class MjxRunner:
     """A single-agent MJX env with jitted reset/step/render_full."""
 
-    def __init__(self, name: str, mode: str = "srl", damping: float | None = None, bullet_limits: bool = False,
-                 **options):
+    def __init__(self, name: str, mode: str = "srl", **options):
         self.name = name
-        self.env = torque.make_aligned_mjx(name, mode, damping, bullet_limits, **options)
+        self.env = envs_mjx.make(name, mode=mode, **options)
         self._reset = jax.jit(self.env.reset)
         self._step = jax.jit(self.env.step)
         self._full = jax.jit(self.env.render_full)
@@ -251,7 +252,7 @@ def sequences(name: str, action_size: int, steps: int) -> dict[str, np.ndarray]:
 # -------------------------------------------------------------------------------------------------------- figure
 def figure(name: str, path: str, seq: str, runs: dict) -> None:
     """Frames of both engines at a few decisions; trajectories of a few joints; the state error over time (for
-    ``seq``, every pair; and MJX aligned against PyBullet for every sequence)."""
+    ``seq``, every pair; and the shipped MJX env against PyBullet for every sequence)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -277,7 +278,7 @@ def figure(name: str, path: str, seq: str, runs: dict) -> None:
             if row == 0:
                 ax.set_title(f"decision {t}", fontsize=9)
     tt = np.arange(len(a["qpos"])) * torque.PHYSICS_DT * 4
-    styles = (("mjx", "-", "MJX"), ("bullet", "--", "PyBullet"), ("mjx_aligned", ":", "MJX aligned"))
+    styles = (("mjx", "-", "MJX"), ("bullet", "--", "PyBullet"), ("mjx_plain", ":", "MJX plain"))
     for k, (label, j) in enumerate(joints):
         ax = fig.add_subplot(bottom[0, k])
         for key, ls, lab in styles:
@@ -288,9 +289,9 @@ def figure(name: str, path: str, seq: str, runs: dict) -> None:
         if k == 0:
             ax.legend(fontsize=6)
     ax = fig.add_subplot(bottom[0, len(joints)])
-    lines = [(("mjx", "bullet"), "MJX vs PyBullet"), (("mjx_damped", "bullet"), "MJX damped vs PyBullet"),
-             (("mjx_aligned", "bullet"), "MJX aligned vs PyBullet"),
-             (("mjx", "bullet_undamped"), "MJX vs PyBullet undamped")]
+    lines = [(("mjx", "bullet"), "MJX vs PyBullet"), (("mjx_damped", "bullet"), "MJX damping only vs PyBullet"),
+             (("mjx_plain", "bullet"), "MJX plain vs PyBullet"),
+             (("mjx_plain", "bullet_undamped"), "MJX plain vs PyBullet undamped")]
     if "bullet_nondeterministic" in r:
         lines.append((("bullet_nondeterministic", "bullet"), "PyBullet non-det. vs det."))
     for (x, y), lab in lines:
@@ -302,9 +303,9 @@ def figure(name: str, path: str, seq: str, runs: dict) -> None:
     ax.legend(fontsize=6)
     ax = fig.add_subplot(bottom[0, len(joints) + 1], sharey=ax)
     for name_seq, rs in runs.items():
-        err = np.linalg.norm(rs["mjx_aligned"]["qpos"] - rs["bullet"]["qpos"], axis=1)
+        err = np.linalg.norm(rs["mjx"]["qpos"] - rs["bullet"]["qpos"], axis=1)
         ax.semilogy(tt[1:len(err)], np.maximum(err[1:], 1e-9), lw=1.0, label=name_seq)
-    ax.set_title("|qpos error|, MJX aligned", fontsize=9)
+    ax.set_title("|qpos error|, MJX (shipped)", fontsize=9)
     ax.set_xlabel("time (s)", fontsize=8)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=6)
@@ -318,8 +319,8 @@ def figure(name: str, path: str, seq: str, runs: dict) -> None:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", required=True, choices=torque.names())
-    ap.add_argument("--json", required=True, help="output JSON path")
-    ap.add_argument("--fig", default=None, help="output PNG path (default: the JSON path with .png)")
+    ap.add_argument("--out", default=os.path.join("runs", "parity"),
+                    help="output directory: parity_ENV.json and parity_ENV.png (docs/parity holds the committed ones)")
     ap.add_argument("--steps", type=int, default=max(HORIZONS), help="decisions per sequence")
     ap.add_argument("--repeats", type=int, default=4, help="non-deterministic PyBullet repeats (0: skip)")
     args = ap.parse_args(argv)
@@ -339,13 +340,11 @@ def main(argv=None) -> dict:
         timings[key] = round(timings.get(key, 0.0) + now - tick, 1)
         tick = now
 
-    report["model_parity"] = torque.model_parity(name)
+    report["model_parity"] = model_parity.model_parity(name)
     lap("model_parity")
 
-    variants = {"mjx": {}, "mjx_damped": {"damping": torque.BULLET_LINK_DAMPING},
-                "mjx_aligned": {"damping": torque.BULLET_LINK_DAMPING, "bullet_limits": True}}
-    if name == "cheetah":  # hard limits need more solver iterations than the shipped 4 (it diverges with 4)
-        variants["mjx_aligned"].update(solver_iterations=30, ls_iterations=30)
+    plain = {**PLAIN, **(CHEETAH_PLAIN if name == "cheetah" else {})}
+    variants = {"mjx": {}, "mjx_damped": {**plain, "link_damping": torque.BULLET_LINK_DAMPING}, "mjx_plain": plain}
     report["variants"] = {k: {**v, "description": VARIANTS[k]} for k, v in variants.items()}
     runners = {k: MjxRunner(name, **v) for k, v in variants.items()}
     for k, runner in runners.items():  # compile
@@ -353,9 +352,10 @@ def main(argv=None) -> dict:
         lap(f"compile_{k}")
     mj = runners["mjx"]
     bullet = torque.TorqueBulletEnv(name)
-    bullet_undamped = torque.TorqueBulletEnv(name, render=False, link_damping=0.0)
+    bullet_undamped = torque.TorqueBulletEnv(name, render=False, link_damping=0.0, stale_link_poses=False,
+                                             late_progress=False)
     bullet.reset()
-    data0 = mj.env._init_data(jax.random.PRNGKey(0))
+    data0 = jax.jit(mj.env.reset)(jax.random.PRNGKey(0)).pipeline_state
     report["initial_state_max_abs_diff"] = float(np.abs(
         np.concatenate(bullet.get_state()) - np.concatenate([np.asarray(data0.qpos), np.asarray(data0.qvel)])).max())
     seqs = sequences(name, mj.env.action_size, steps)
@@ -370,7 +370,7 @@ def main(argv=None) -> dict:
             "upright_fraction_mjx": float(np.mean(np.cos(closed["qpos"][1:, 1]) > 0.9)),
             "upright_fraction_bullet": float(np.mean(np.cos(closed_bullet["qpos"][1:, 1]) > 0.9))}
     pairs: dict = {f"{k}_vs_bullet": {} for k in variants}
-    pairs["mjx_vs_bullet_undamped"] = {}
+    pairs["mjx_plain_vs_bullet_undamped"] = {}
     report["renderer_same_state"] = {}
     for seq, actions in seqs.items():
         r = runs.setdefault(seq, {})
@@ -383,12 +383,13 @@ def main(argv=None) -> dict:
         lap("run_bullet")
         for k in variants:
             pairs[f"{k}_vs_bullet"][seq] = compare(r[k], r["bullet"], horizons)
-        pairs["mjx_vs_bullet_undamped"][seq] = compare(r["mjx"], r["bullet_undamped"], horizons, images=False)
+        pairs["mjx_plain_vs_bullet_undamped"][seq] = compare(r["mjx_plain"], r["bullet_undamped"], horizons,
+                                                              images=False)
         report["renderer_same_state"][seq] = renderer_only(name, r["mjx"])
         lap("renderer_same_state")
         print(f"{name} {seq}: qpos RMSE " + ", ".join(
             f"h={h}: " + "/".join(f"{pairs[f'{k}_vs_bullet'][seq][str(h)]['qpos_rmse']:.1e}" for k in variants)
-            for h in horizons) + " (mjx/damped/aligned)", flush=True)
+            for h in horizons) + " (mjx/damped/plain)", flush=True)
     report["pairs"] = pairs
     if name == "pendulum":
         report["slider_limit_reached"] = {seq: bool(np.abs(r["bullet"]["qpos"][:, 0]).max() > 0.999)
@@ -401,27 +402,27 @@ def main(argv=None) -> dict:
             runs[seq]["bullet_nondeterministic"] = first
         lap("bullet_nondeterminism")
     fig_seq = "swingup" if name == "pendulum" else "sinusoid"
-    fig_path = args.fig or os.path.splitext(args.json)[0] + ".png"
-    os.makedirs(os.path.dirname(os.path.abspath(fig_path)), exist_ok=True)
+    os.makedirs(args.out, exist_ok=True)
+    json_path = os.path.join(args.out, f"parity_{name}.json")
+    fig_path = os.path.join(args.out, f"parity_{name}.png")
     figure(name, fig_path, fig_seq, runs)
-    report["figure"] = os.path.relpath(fig_path, os.path.dirname(os.path.abspath(args.json)))
+    report["figure"] = os.path.basename(fig_path)
     lap("figure")
     report["timings_s"] = timings
     report["wall_s"] = round(time.time() - t_start, 1)
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json, "w") as f:
+    with open(json_path, "w") as f:
         json.dump(report, f, indent=1)
     print(markdown(report))
-    print(f"wrote {args.json} and {fig_path} in {report['wall_s']} s")
+    print(f"wrote {json_path} and {fig_path} in {report['wall_s']} s")
     return report
 
 
 def markdown(report: dict) -> str:
-    """The README table of a report: per sequence and horizon, the shipped MJX env against the original, with the
-    aligned MJX variant's state RMSE beside it."""
+    """The README table of a report: per sequence and horizon, the shipped MJX env against the original, with plain
+    MuJoCo's (the old default) state RMSE beside it."""
     rows = ["| sequence | h | qpos RMSE | qvel RMSE | reward MAD | reward corr | return MJX / PyBullet | PSNR (dB) "
-            "| IoU 96 | qpos RMSE, MJX aligned |", "|---|---|---|---|---|---|---|---|---|---|"]
-    main, aligned = report["pairs"]["mjx_vs_bullet"], report["pairs"]["mjx_aligned_vs_bullet"]
+            "| IoU 96 | qpos RMSE, plain MuJoCo |", "|---|---|---|---|---|---|---|---|---|---|"]
+    main, aligned = report["pairs"]["mjx_vs_bullet"], report["pairs"]["mjx_plain_vs_bullet"]
     for seq, per_h in main.items():
         for h, m in per_h.items():
             corr = "-" if m["reward_corr"] is None else f"{m['reward_corr']:.3f}"

@@ -17,15 +17,14 @@ import pytest
 
 import pybullet  # noqa: F401  (pinned in the lock file: a missing one is an error, not a skip)
 import envs_mjx
-from envs_bullet import torque
-from mujoco import mjx
+from envs_bullet import model_parity, torque
 
 NAMES = ["pendulum", "cheetah"]
 
 
 @pytest.fixture(scope="module", params=NAMES)
 def parity(request):
-    return request.param, torque.model_parity(request.param, num_configs=2)
+    return request.param, model_parity.model_parity(request.param, num_configs=2)
 
 
 # ---------------------------------------------------------------------------------------------------- model parity
@@ -59,7 +58,7 @@ def test_view_matrix_tracks_the_body():
     q = np.zeros(env.nq)
     q[0], q[1] = 0.7, -0.2
     env.set_state(q, np.zeros(env.nq))
-    eye, rot = torque._view_to_pose(env.view_matrix())
+    eye, rot = model_parity.view_to_pose(env.view_matrix())
     torso = env._link_pos(env._track)
     np.testing.assert_allclose(eye, [torso[0], torso[1] - 2.0, 1.0], atol=1e-6)  # spec 2.3
     np.testing.assert_allclose(rot, [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-6)  # columns: x, up = z, back = -y
@@ -175,12 +174,9 @@ _JIT: dict = {}
 
 def _mjx_one_step(env, qpos, qvel, action):
     if id(env) not in _JIT:
-        _JIT[id(env)] = (jax.jit(env.reset), jax.jit(env.step), jax.jit(lambda d: mjx.forward(env.model, d)))
-    reset, step, forward = _JIT[id(env)]
-    state = reset(jax.random.PRNGKey(0))
-    data = state.pipeline_state.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
-    state = state.replace(pipeline_state=forward(data))
-    out = step(state, jnp.asarray(action, jnp.float32))
+        _JIT[id(env)] = (jax.jit(env.state_at), jax.jit(env.step))
+    state_at, step = _JIT[id(env)]
+    out = step(state_at(jnp.asarray(qpos), jnp.asarray(qvel)), jnp.asarray(action, jnp.float32))
     return np.asarray(out.pipeline_state.qpos, np.float64), np.asarray(out.pipeline_state.qvel, np.float64), \
         float(out.reward)
 
@@ -194,22 +190,54 @@ def _bullet_one_step(env, qpos, qvel, action):
 
 
 def test_pendulum_one_step_agreement():
-    shipped = envs_mjx.make("pendulum")
-    damped = torque.make_aligned_mjx("pendulum", damping=torque.BULLET_LINK_DAMPING)
+    shipped = envs_mjx.make("pendulum")  # PyBullet's link damping and hard limits (the default)
+    plain = envs_mjx.make("pendulum", link_damping=0.0, joint_limits="mujoco")
     original = torque.TorqueBulletEnv("pendulum", render=False)
     undamped = torque.TorqueBulletEnv("pendulum", render=False, link_damping=0.0)
     for (qpos, qvel), a in zip(STATES, ([0.7], [-0.4], [1.0])):
         qs, vs, rs = _mjx_one_step(shipped, qpos, qvel, a)
-        qd, vd, rd = _mjx_one_step(damped, qpos, qvel, a)
+        qp, vp, rp = _mjx_one_step(plain, qpos, qvel, a)
         qo, vo, ro = _bullet_one_step(original, qpos, qvel, a)
         qu, vu, ru = _bullet_one_step(undamped, qpos, qvel, a)
-        # the integrators agree (no damping on either side; if the shipped MJX env ever emulates PyBullet's
-        # damping, compare it with ``original`` instead)
-        np.testing.assert_allclose(qs, qu, atol=TIGHT_QPOS, rtol=0)
-        np.testing.assert_allclose(vs, vu, atol=TIGHT_QVEL, rtol=0)
-        assert abs(rs - ru) < 4 * TIGHT_QPOS
-        # the original (damped) against MJX with the damping emulated
-        np.testing.assert_allclose(qd, qo, atol=TIGHT_QPOS, rtol=0)
-        np.testing.assert_allclose(vd, vo, atol=TIGHT_QVEL, rtol=0)
+        # the integrators agree (no damping on either side)
+        np.testing.assert_allclose(qp, qu, atol=TIGHT_QPOS, rtol=0)
+        np.testing.assert_allclose(vp, vu, atol=TIGHT_QVEL, rtol=0)
+        assert abs(rp - ru) < 4 * TIGHT_QPOS
+        # the original (damped) against the shipped env (damping emulated)
+        np.testing.assert_allclose(qs, qo, atol=TIGHT_QPOS, rtol=0)
+        np.testing.assert_allclose(vs, vo, atol=TIGHT_QVEL, rtol=0)
+        assert abs(rs - ro) < 4 * TIGHT_QPOS
+        assert np.abs(vs - vp).max() > 1e-3  # the damping matters at these states
     original.close()
     undamped.close()
+
+
+# ----------------------------------------------------------------------------------- pendulum, 50 decisions
+PENDULUM_TOL = 1e-5  # qpos RMSE over decisions 1..50 (measured: ~1e-6; float32 MJX against float64 PyBullet)
+
+
+@pytest.mark.parametrize("seq", ["zero", "sinusoid"])
+def test_pendulum_50_decisions_match_pybullet(seq):
+    """The shipped MJX pendulum follows PyBullet's for 50 decisions of the same actions from the same start."""
+    steps = 50
+    t = np.arange(steps)
+    acts = np.zeros((steps, 1), np.float32) if seq == "zero" else \
+        (0.3 * np.cos(2 * np.pi * t / 20))[:, None].astype(np.float32)
+    env = envs_mjx.make("pendulum", pixels=False)
+    step = jax.jit(env.step)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    bullet = torque.TorqueBulletEnv("pendulum", render=False)
+    bullet.reset()
+    err, rew = [], []
+    for a in acts:
+        state = step(state, jnp.asarray(a))
+        _, r, _, _ = bullet.step(a)
+        err.append(np.asarray(state.pipeline_state.qpos, np.float64) - bullet.get_state()[0])
+        rew.append(float(state.reward) - r)
+    bullet.close()
+    rmse = float(np.sqrt(np.mean(np.square(err))))
+    assert rmse <= PENDULUM_TOL, f"{seq}: qpos RMSE {rmse:.2e} over {steps} decisions"
+    assert np.abs(rew).max() < 1e-4
+    assert np.abs(np.asarray(err)).max() < 1e-4
+    if seq == "sinusoid":  # not vacuous: the cart moved and the damping mattered (PyBullet undamped is far)
+        assert abs(float(state.pipeline_state.qpos[0])) > 0.01

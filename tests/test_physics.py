@@ -1,0 +1,82 @@
+"""The MJX torque envs' physics API: physics steps per decision, ``state_at``, ``step_trace``, reward terms."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx.base import PHYSICS_DT
+
+PAIRS = [(1, 1), (2, 2), (3, 3), (4, 3), (4, 4), (5, 3), (4, 1), (6, 2)]
+
+
+@pytest.mark.parametrize("action_repeat,n_stack", PAIRS)
+def test_physics_steps_per_decision(action_repeat, n_stack):
+    """One decision is exactly ``action_repeat`` physics steps, whatever ``n_stack`` (MJX's clock counts them; the
+    trace has one state per step and ends at the decision's state, which ``physics_step`` reproduces)."""
+    env = envs_mjx.make("pendulum", action_repeat=action_repeat, n_stack=n_stack, pixels=False)
+    state = env.state_at(jnp.array([0.1, 2.5]), jnp.array([0.3, -1.0]))
+    action = jnp.array([0.6])
+    out, trace = jax.jit(env.step_trace)(state, action)
+    assert float(out.pipeline_state.time) == pytest.approx(action_repeat * PHYSICS_DT, rel=1e-5)
+    assert trace["qpos"].shape == (action_repeat, 2) and trace["qvel"].shape == (action_repeat, 2)
+    assert trace["reward_terms"]["upright"].shape == (action_repeat,)
+    assert out.obs["pixels"].shape == (3 * n_stack, 64, 64)
+    np.testing.assert_array_equal(trace["qpos"][-1], out.pipeline_state.qpos)
+    data = state.pipeline_state
+    step = jax.jit(env.physics_step)
+    for k in range(action_repeat):
+        data, terms, _ = step(data, action)
+        np.testing.assert_allclose(data.qpos, trace["qpos"][k], atol=1e-6)
+    np.testing.assert_allclose(float(out.reward), action_repeat * float(terms["upright"]), rtol=1e-6)
+    # the plain step is the same decision
+    same = jax.jit(env.step)(state, action)
+    np.testing.assert_array_equal(same.pipeline_state.qpos, out.pipeline_state.qpos)
+
+
+def test_state_at_builds_the_observation():
+    env = envs_mjx.make("pendulum")
+    qpos, qvel = jnp.array([0.2, 0.5]), jnp.array([-0.4, 1.5])
+    state = jax.jit(env.state_at)(qpos, qvel)
+    np.testing.assert_allclose(state.obs["ground_truth"], [0.2, -0.4, np.cos(0.5), np.sin(0.5), 1.5], atol=1e-6)
+    reset = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    assert jax.tree.structure(state) == jax.tree.structure(reset)
+    frames = np.asarray(state.obs["pixels"]).reshape(3, 3, 64, 64)
+    assert np.array_equal(frames[0], frames[2]) and not np.array_equal(frames[0], np.asarray(reset.obs["pixels"][:3]))
+    with pytest.raises((ValueError, TypeError)):
+        env.state_at(jnp.zeros(3), jnp.zeros(2))
+
+
+def test_cheetah_reward_terms_and_contacts():
+    """The cheetah's info holds the last physics step's alive / progress / electricity (reward = 4 x their sum) and
+    the feet contacts; the original's progress is one physics step late: 0 on the first step after a reset."""
+    env = envs_mjx.make("cheetah", pixels=False)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    assert set(state.info["reward_terms"]) == {"alive", "progress", "electricity"}
+    action = jnp.full(6, 0.5)
+    out, trace = jax.jit(env.step_trace)(state, action)
+    terms = out.info["reward_terms"]
+    assert float(out.reward) == pytest.approx(4 * sum(float(v) for v in terms.values()), rel=1e-6)
+    assert float(terms["electricity"]) == pytest.approx(-0.1 * 0.25)
+    prog = np.asarray(trace["reward_terms"]["progress"])
+    assert prog[0] == 0.0 and np.all(prog[1:] != 0)
+    assert float(out.info["score"]) == pytest.approx(prog.sum(), rel=1e-6)
+    fresh = envs_mjx.make("cheetah", pixels=False, late_progress=False)
+    _, tr = jax.jit(fresh.step_trace)(fresh.reset(jax.random.PRNGKey(0)), action)
+    np.testing.assert_allclose(prog[1:], np.asarray(tr["reward_terms"]["progress"])[:-1], rtol=0, atol=1e-6)
+    assert out.info["feet_contact"].shape == (2,)
+    assert float(np.asarray(out.info["feet_contact"]).sum()) == 0  # still in the air after one decision
+
+
+def test_options_are_checked():
+    with pytest.raises(ValueError, match="joint_limits"):
+        envs_mjx.make("pendulum", joint_limits="soft")
+    with pytest.raises(ValueError, match="contacts"):
+        envs_mjx.make("cheetah", contacts="ode")
+    with pytest.raises(ValueError, match="link_damping"):
+        envs_mjx.make("pendulum", link_damping=-1.0)
+    with pytest.raises(ValueError, match="late_progress"):
+        envs_mjx.make("pendulum", late_progress=False)  # the pendulum has no progress term
