@@ -4,9 +4,12 @@ test datasets per pytest run (``XSRL_TEST_TESTSETS``), shared by its tests, its 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 import uuid
+
+import pytest
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "xsrl_jax_xla_cache"))
@@ -24,3 +27,31 @@ def pytest_configure(config):
     # set before xdist starts its workers, which inherit it; a worker started otherwise takes the run's uid
     uid = getattr(config, "workerinput", {}).get("testrunuid") or uuid.uuid4().hex
     os.environ.setdefault("XSRL_TEST_TESTSETS", os.path.join(tempfile.gettempdir(), f"xsrl_jax_testsets_{uid}"))
+
+
+LOWER_EVENT = "/jax/core/compile/jaxpr_to_mlir_module_duration"  # jax.monitoring's event of one jit lowering
+
+
+@contextlib.contextmanager
+def lowered_functions():
+    """Collects the names of the functions that ``jax.jit`` lowers inside the block (through jax.monitoring's public
+    listeners). A program called again with arguments of the same shapes, dtypes, shardings and commitment hits its
+    in-memory cache and lowers nothing; any miss (a new trace, or only a committed argument) lowers it again."""
+    names: list[str] = []
+
+    def listen(event: str, duration: float, **kwargs) -> None:
+        if event == LOWER_EVENT:
+            name = str(kwargs.get("fun_name", ""))
+            names.append(name[4:-1] if name.startswith("jit(") else name)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield names
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
+@pytest.fixture
+def lowered():
+    """:func:`lowered_functions` for a test: ``with lowered() as names: ...``."""
+    return lowered_functions

@@ -131,7 +131,7 @@ def test_round_trip_bit_identical_and_resume_continues(tmp_path):
     assert_bit_identical(train_step(train_step(state)), train_step(train_step(restored)))
 
 
-def test_restored_leaves_are_committed_as_the_template_so_jit_does_not_recompile(tmp_path):
+def test_restored_leaves_are_committed_as_the_template_so_jit_does_not_recompile(tmp_path, lowered):
     """A jit's outputs from uncommitted inputs are uncommitted, and whether an argument is committed is part of a
     jitted function's cache key: a resumed run must hit the compiled epoch of the uninterrupted one."""
     def init(seed):
@@ -148,8 +148,9 @@ def test_restored_leaves_are_committed_as_the_template_so_jit_does_not_recompile
     committed = lambda t: [x.committed for x in jax.tree.leaves(t)]  # noqa: E731
     assert committed(restored) == committed(state) and not any(committed(state))
     step(step(state))
-    step(restored)
-    assert step._cache_size() == 1
+    with lowered() as names:
+        step(restored)
+    assert names == []  # the restored state hits the compiled program: same avals, shardings and commitment
     assert jax.dtypes.issubdtype(restored["typed_key"].dtype, jax.dtypes.prng_key)
     assert_bit_identical(step(state), restored)
     placed = jax.device_put(state, jax.devices()[0])  # a committed template restores committed

@@ -81,7 +81,7 @@ def _not_called(*args, **kwargs):
     raise AssertionError("the carry was built before the resume check")
 
 
-def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypatch):
+def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypatch, lowered):
     full, killed = tmp_path / "full", tmp_path / "killed"
     summary = train.run(_config(full, SMALL + ["max_epochs=2"]))
     assert summary["epochs"] == 2
@@ -105,13 +105,15 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
         with pytest.raises(CheckpointError, match="refusing to resume"):
             train.run(_config(killed, SMALL + ["max_epochs=3", "resume=true", "seed=1"]))
     assert json.load(open(killed / "config.json"))["seed"] == 0  # the refused runs did not overwrite it
-    traced = []  # the resume's carry is a restore target shaped by tracing the init, never computed
+    shaped = []  # the resume's carry is a restore target shaped by tracing the init, never computed
     init = train.Programs.init
-    with monkeypatch.context() as m:
-        m.setattr(train.Programs, "init", lambda self, key: traced.append(isinstance(key, jax.core.Tracer))
+    with monkeypatch.context() as m, lowered() as names:
+        m.setattr(train.Programs, "init", lambda self, key: shaped.append(isinstance(key, jax.core.Tracer))
                   or init(self, key))
         resumed = train.run(_config(killed, SMALL + ["max_epochs=2", "resume=true"]))
-    assert traced == [True]
+    assert shaped == [True]
+    # the in-process runs (uninterrupted, refused, resumed) built their programs once: the resume lowered no epoch
+    assert "epoch" not in names, names
     assert resumed["epochs"] == 2
     a, b = _leaves(str(full), 2), _leaves(str(killed), 2)
     assert len(a) == len(b)
@@ -120,9 +122,6 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
     la = [m["train/loss_next_obs"] for m in read_metrics(str(full))]
     lb = [m["train/loss_next_obs"] for m in read_metrics(str(killed))]
     assert la == lb[:2]
-    # the in-process runs (uninterrupted, refused, resumed) traced and compiled the epoch once
-    progs = train.programs(_config(full, SMALL)["env"], runs.algo_config(_config(full, SMALL)["algo"], 2))
-    assert progs.epoch._cache_size() == 1 and progs.learner._cache_size() == 1 and progs.start._cache_size() == 1
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
@@ -158,7 +157,8 @@ def test_bad_configs_fail_before_compiling(tmp_path):
 
 
 def test_runs_of_one_config_share_their_programs():
-    """(Last in the file: it pushes the SMALL config's programs out of the LRU, which the tests above share.)"""
+    """A process keeps the programs of its last ``train.PROGRAMS_KEPT`` configs (the evicted ones are built again
+    when asked for, at the cost of a compile: kept last in the file for speed only)."""
     env = {"name": "pendulum", "options": {}}
     a = runs.algo_config({"name": "xsrl", "state_dim": 20}, 2)
     progs = train.programs(env, a)
@@ -174,9 +174,10 @@ def test_runs_of_one_config_share_their_programs():
         key).as_text()
     assert hlo(4, state_dim=20, pi_batch_size=16, min_pi_update=128, epoch_steps=256) == hlo(2, state_dim=20) != \
         hlo(2, state_dim=21)
-    for n in range(train.PROGRAMS_KEPT):  # the oldest configs are dropped
-        train.programs(env, runs.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
+    recent = [train.programs(env, runs.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2))
+              for n in range(train.PROGRAMS_KEPT)]  # the oldest configs are dropped, the last ones kept
     assert train.programs(env, a) is not progs
-    assert train._programs.cache_info().currsize == train.PROGRAMS_KEPT
+    assert all(train.programs(env, runs.algo_config({"name": "xsrl", "state_dim": 3 + n}, 2)) is p
+               for n, p in enumerate(recent[1:], start=1))
     with pytest.raises(ValueError, match="unknown env 'hopper'"):
         train.programs({"name": "hopper"}, a)
