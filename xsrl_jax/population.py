@@ -19,9 +19,10 @@ both branches computed, so it saves nothing). :func:`member` / :func:`stack` con
 and solo carries, which are checkpointed with the solo layout (one ``Checkpointer`` per member run directory).
 
 The driver :func:`run` trains a list of solo training configs as populations and writes each member's run
-directory as ``xsrl_jax.train`` would:
+directory as ``xsrl_jax.train`` would (:func:`run_group`, :class:`Member`: the loop and the run directories every
+population shares; RAE's programs: ``xsrl_jax.population_rae``). The CLI (``xsrl_jax.population_cli``):
 
-    python -m xsrl_jax.population env=pendulum seeds=[0,1] preset=quick [algos=[xsrl,xsrl_random]] [key=value ...]
+    python -m xsrl_jax.train env=pendulum seeds=[0,1] preset=quick [algos=[xsrl,xsrl_random]] [key=value ...]
 """
 
 from __future__ import annotations
@@ -188,33 +189,36 @@ def group_programs(env_cfg: dict, xcfg: xsrl.XSRLConfig) -> Group:
 
 
 class Member:
-    """Member k's run directory, kept as a solo ``xsrl_jax.train`` run keeps it (:class:`xsrl_jax.runner.RunDir`
-    and :class:`xsrl_jax.train.XSRLAlgorithm`: config.json, metrics.jsonl and TensorBoard, images, videos, visit
+    """Member k's run directory, kept as a solo run keeps it (:class:`xsrl_jax.runner.RunDir` and the solo run's
+    :class:`xsrl_jax.runner.Algorithm`; XSRL: config.json, metrics.jsonl and TensorBoard, images, videos, visit
     maps and end detection, one Orbax checkpoint per epoch with the solo layout and meta, summary.json).
 
-    The resume decision (from the checkpoint meta alone) comes at construction, before anything is written for any
-    member."""
+    ``algo_cfg``: the member's algorithm config (``XSRLConfig``, ``RAEConfig``: its ``epoch_steps``); the
+    ``fingerprint`` and ``error_cls`` are the solo run's. The resume decision (from the checkpoint meta alone) comes
+    at construction, before anything is written for any member."""
 
-    def __init__(self, cfg: dict, xcfg: xsrl.XSRLConfig):
-        self.cfg, self.xcfg = cfg, xcfg
+    def __init__(self, cfg: dict, algo_cfg, fingerprint: dict | None = None, error_cls=train.TrainingError):
+        self.cfg, self.xcfg = cfg, algo_cfg
         self.run_dir = cfg["run_dir"]
-        fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": int(cfg["num_envs"]),
-                       "seed": int(cfg["seed"])}
-        self.rd = runner.RunDir(cfg, fingerprint, train.TrainingError)
+        if fingerprint is None:  # XSRL's (train._run)
+            fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": int(cfg["num_envs"]),
+                           "seed": int(cfg["seed"])}
+        self.rd = runner.RunDir(cfg, fingerprint, error_cls)
         self.resume_step = self.rd.resume_step
-        self.max_epochs, self.max_steps = runner.epoch_budget(cfg, xcfg.epoch_steps)
+        self.max_epochs, self.max_steps = runner.epoch_budget(cfg, algo_cfg.epoch_steps)
         self.stopped: str | None = None
         self.summary: dict[str, Any] | None = None
-        self.algo: train.XSRLAlgorithm | None = None
+        self.extra_summary: dict[str, Any] = {}
+        self.algo: runner.Algorithm | None = None
 
     @property
     def epoch(self) -> int:
         return self.rd.epoch
 
-    def open(self, progs: train.Programs, solo_template) -> Any:
+    def open(self, algo: runner.Algorithm, solo_template) -> Any:
         """Restores the checkpoint to resume (into ``solo_template``), writes config.json and opens the logs.
         Returns the restored solo carry, or None for a fresh start."""
-        self.algo = train.XSRLAlgorithm(self.cfg, self.xcfg, progs.venv, progs)
+        self.algo = algo
         self.rd.steps_per_epoch = self.xcfg.epoch_steps
         carry, meta = self.rd.start(solo_template)
         if meta is not None:
@@ -232,7 +236,7 @@ class Member:
             return "early_stopping"
         return self.algo.stop_reason()
 
-    def record(self, carry: xsrl.Carry, logs: dict, dt: float, members: int) -> str | None:
+    def record(self, carry, logs: dict, dt: float, members: int) -> str | None:
         """The bookkeeping of one kept epoch of this member (a solo run's, :func:`xsrl_jax.runner.record_epoch`);
         returns why it stops, or None."""
         reason = runner.record_epoch(self.cfg, self.algo, self.rd, carry, logs, dt, self.max_steps,
@@ -251,9 +255,9 @@ class Member:
                         "steps": self.rd.epoch * self.rd.steps_per_epoch}
         self.close()
 
-    def finish(self, carry: xsrl.Carry | None) -> dict:
+    def finish(self, carry) -> dict:
         """summary.json (as a solo run's) of a member that stopped with ``carry`` as its last state."""
-        summary = {"run_dir": self.run_dir, "stopped": self.stopped, **self.algo.summary()}
+        summary = {"run_dir": self.run_dir, "stopped": self.stopped, **self.extra_summary, **self.algo.summary()}
         if self.rd.epoch:
             summary[f"test_{self.algo.eval_name}"] = float(self.algo.evaluate(carry))
         self.close()
@@ -264,19 +268,31 @@ class Member:
         self.rd.close()
 
 
-def _check(cfgs: list[dict]) -> list[xsrl.XSRLConfig]:
+def check_members(cfgs: list[dict], host_envs=()) -> None:
+    """The refusals every population shares: no member, a host env, several devices, a shared run_dir."""
     if not cfgs:
         raise ValueError("a population needs at least one member config")
     for c in cfgs:
-        if c["env"]["name"] in host.HOST_ENVS:
+        if c["env"]["name"] in host_envs:
             raise ValueError(f"env {c['env']['name']!r} steps on the host: populations run on the JAX envs "
-                             f"{[n for n in runs.env_names() if n not in host.HOST_ENVS]}")
+                             f"{[n for n in runs.env_names() if n not in host_envs]}")
         if str(c.get("devices", 1)) != "1":
             raise ValueError(f"devices={c.get('devices')}: a population runs on one device")
     dirs = [os.path.abspath(c["run_dir"]) for c in cfgs]
     if len(set(dirs)) != len(dirs):
         raise ValueError(f"population members need distinct run_dir, got {[c['run_dir'] for c in cfgs]}")
-    return [runs.algo_config(c["algo"], int(c["num_envs"])) for c in cfgs]
+
+
+def drive(members: list[Member], by_key: dict[Any, list[int]], run_group: Callable[[list[Member]], None]) -> list:
+    """Runs each group of ``members`` (indices ``by_key``'s values) with ``run_group``, one after another; closes
+    every member's run directory at the end; returns each member's summary."""
+    try:
+        for idx in by_key.values():
+            run_group([members[i] for i in idx])
+    finally:
+        for m in members:
+            m.close()
+    return [m.summary for m in members]
 
 
 def run(cfgs: list[dict]) -> list[dict]:
@@ -288,39 +304,43 @@ def run(cfgs: list[dict]) -> list[dict]:
     summary says ``stopped: nan``). ``resume=true`` resumes every member from its own last checkpoint."""
     if cfgs:
         runner.setup(cfgs[0])
-    xcfgs = _check(cfgs)
+    check_members(cfgs, host.HOST_ENVS)
+    xcfgs = [runs.algo_config(c["algo"], int(c["num_envs"])) for c in cfgs]
     members = [Member(c, x) for c, x in zip(cfgs, xcfgs)]  # every refusal before anything is written
     by_key: dict[tuple, list[int]] = {}
     for i, (c, x) in enumerate(zip(cfgs, xcfgs)):
         by_key.setdefault((json.dumps(c["env"], sort_keys=True, default=str), structure(x)), []).append(i)
-    try:
-        for idx in by_key.values():
-            _run_group([members[i] for i in idx])
-    finally:
-        for m in members:
-            m.close()
-    return [m.summary for m in members]
+    return drive(members, by_key, _xsrl_group)
 
 
-def _run_group(members: list[Member]) -> None:
+def _xsrl_group(members: list[Member]) -> None:
     cfg0, xcfg0 = members[0].cfg, members[0].xcfg
     progs = train.programs(cfg0["env"], xcfg0)
     g = group_programs(cfg0["env"], xcfg0)
-    hyper = hyper_arrays([m.xcfg for m in members])
+    run_group(members, g, progs.init, lambda m: train.XSRLAlgorithm(m.cfg, m.xcfg, progs.venv, progs),
+              hyper_arrays([m.xcfg for m in members]))
+
+
+def run_group(members: list[Member], g, solo_init: Callable, algo_of: Callable[[Member], runner.Algorithm],
+              hyper: dict) -> None:
+    """Trains ``members`` (one program structure) with the programs ``g`` (``init(keys) -> pop``, ``epoch(pop,
+    active, hyper) -> (pop, logs, finite)``) until every member stopped; ``solo_init``: the solo init (a resume's
+    restore target is its traced template); ``algo_of(member)``: the member's solo :class:`runner.Algorithm`."""
+    cfg0 = members[0].cfg
     keys = seed_keys([m.cfg["seed"] for m in members])
     fresh = [m.resume_step is None for m in members]
     # a resume restores every leaf: its targets are traced, not computed
     pop = g.init(keys) if any(fresh) else template(g.init, keys)
-    solo_template = None if all(fresh) else template(progs.init, keys[0])
+    solo_template = None if all(fresh) else template(solo_init, keys[0])
     for k, m in enumerate(members):
-        restored = m.open(progs, solo_template)
+        restored = m.open(algo_of(m), solo_template)
         if restored is not None:
             pop = put(pop, k, restored)
     for k, m in enumerate(members):
         if m.stopped:
             m.finish(member(pop, k))
     active = np.array([m.stopped is None for m in members])
-    spe = xcfg0.epoch_steps
+    spe = members[0].xcfg.epoch_steps
     total = max(m.max_epochs - m.epoch for m in members)
     progress = Progress(total=total * spe, disable=not cfg0.get("progress", True))
     try:
@@ -346,49 +366,11 @@ def _run_group(members: list[Member]) -> None:
         progress.close()
 
 
-def configs(overrides: list[str]) -> list[dict]:
-    """The member configs of ``python -m xsrl_jax.population [seeds=[0,1,...]] [algos=[xsrl,...]] key=value ...``:
-    the resolved ``xsrl_jax.train`` config (Hydra, its ``conf/``) of every (algo, seed) of the product, each with its
-    own ``run_dir`` (the train config's default ``runs/{env}_{algo}_s{seed}``, or ``run_dir=...`` + ``/{algo}_s{seed}``
-    for a population)."""
-    from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
-
-    rest, lists = [], {}
-    for o in overrides:
-        key, _, value = o.partition("=")
-        if key in ("seeds", "algos"):
-            items = [v.strip() for v in value.strip().strip("[]").split(",") if v.strip()]
-            if not items:
-                raise ValueError(f"{key}= needs at least one value, e.g. {key}=[0,1]")
-            lists[key] = items
-        else:
-            rest.append(o)
-    given = {o.partition("=")[0] for o in rest}
-    for one, many in (("seed", "seeds"), ("algo", "algos")):
-        if one in given and many in lists:
-            raise ValueError(f"pass either {one}= or {many}=, not both")
-    run_dir = next((o.partition("=")[2] for o in rest if o.startswith("run_dir=")), None)
-    rest = [o for o in rest if not o.startswith("run_dir=")]
-    out = []
-    with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
-        for algo in lists.get("algos", [None]):
-            for seed in lists.get("seeds", [None]):
-                extra = ([f"algo={algo}"] if algo else []) + ([f"seed={seed}"] if seed is not None else [])
-                cfg = OmegaConf.to_container(compose("config", overrides=rest + extra), resolve=True)
-                if run_dir:
-                    cfg["run_dir"] = os.path.join(run_dir, f"{cfg['algo']['name']}_s{cfg['seed']}")
-                out.append(cfg)
-    return out
-
-
 def main(argv: list[str] | None = None) -> None:
-    import sys
+    """``python -m xsrl_jax.population ...``: the same as ``python -m xsrl_jax.train seeds=[...] algos=[...] ...``."""
+    from xsrl_jax import population_cli
 
-    summaries = run(configs(sys.argv[1:] if argv is None else argv))
-    print(json.dumps([{k: v for k, v in s.items() if k != "loss_history"} for s in summaries], indent=1))
-    if any(s["stopped"] == "nan" for s in summaries):
-        raise SystemExit(1)
+    population_cli.main("train", argv)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
     python -m xsrl_jax.rae env=pendulum seed=0
     python -m xsrl_jax.rae env=pendulum rae.explor=true rae.explor_policy=runs/transfer/pendulum/ground_truth_s0
+    python -m xsrl_jax.rae env=pendulum seeds=[0,1,2]      # a population: one vmapped program (xsrl_jax.population_rae)
 
 As the original ``ae/scriptAE.py``: 32 agents, one Adam step per env step on the current batch (no replay buffer),
 input and target = the observation just received; loss per agent ``sum_pixels (x - x_hat)^2 / n_stack +
@@ -225,17 +226,56 @@ def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | N
 
 
 # --------------------------------------------------------------------------------------------------------- run
+@dataclasses.dataclass(frozen=True)
+class Programs:
+    """The env, the exploration policy (RAE-explor) and the jitted programs of an RAE config: ``init(key) ->
+    carry`` (``raw_init``: the same, not jitted, for a restore template), ``epoch(carry) -> (carry, logs)`` (the carry
+    donated) and ``error(enc, dec, testset arrays)`` (spec 5)."""
+
+    venv: Any
+    policy: Callable | None
+    raw_init: Callable
+    init: Callable
+    epoch: Callable
+    error: Callable
+
+
+PROGRAMS_KEPT = 4  # configs whose programs a process keeps (as xsrl_jax.train)
+
+
+def programs(env_cfg: dict, rcfg: RAEConfig) -> Programs:
+    """The :class:`Programs` of an env config and an RAE config, built once per process (another seed, a resume, a
+    population member reuses them; the seed is an argument of ``init``)."""
+    return _programs(json.dumps(env_cfg, sort_keys=True, default=str), rcfg)
+
+
+@functools.lru_cache(maxsize=PROGRAMS_KEPT)
+def _programs(env_json: str, rcfg: RAEConfig) -> Programs:
+    env_cfg = json.loads(env_json)
+    venv = make_env(env_cfg, rcfg)
+    policy = explor_policy(env_cfg["name"], rcfg)
+    n_stack = venv.config.n_stack
+    nets = make_nets(rcfg, n_stack)
+    init = functools.partial(init_carry, venv, rcfg)
+    return Programs(venv=venv, policy=policy, raw_init=init, init=jax.jit(init),
+                    epoch=jax.jit(make_epoch(venv, rcfg, n_stack, policy), donate_argnums=0),
+                    error=jax.jit(lambda enc, dec, ts: reconstruction_error(nets, enc, dec, ts, n_stack)))
+
+
+def fingerprint(cfg: dict, rcfg: RAEConfig) -> dict:
+    """What a checkpoint of this run must have been made with to be resumed."""
+    return {"env": cfg["env"], "rae": cfg["rae"], "num_envs": rcfg.num_envs, "seed": int(cfg["seed"])}
+
+
 def run(cfg: dict) -> dict:
     """Trains an RAE from a plain config dict (the resolved Hydra config); returns the summary."""
     runner.setup(cfg)
     cli_config.validate(cfg, None, cli_config.RULES["rae"])  # types and ranges (ConfigError)
     rcfg = rae_config(cfg["rae"], int(cfg["num_envs"]))
-    venv = make_env(cfg["env"], rcfg)
-    policy = explor_policy(cfg["env"]["name"], rcfg)
-    fingerprint = {"env": cfg["env"], "rae": cfg["rae"], "num_envs": rcfg.num_envs, "seed": int(cfg["seed"])}
-    run_dir = runner.RunDir(cfg, fingerprint, RAEError)  # a refusal leaves the run dir as it was
+    progs = programs(cfg["env"], rcfg)
+    run_dir = runner.RunDir(cfg, fingerprint(cfg, rcfg), RAEError)  # a refusal leaves the run dir as it was
     try:
-        algo = RAEAlgorithm(cfg, rcfg, venv, policy)
+        algo = RAEAlgorithm(cfg, rcfg, progs)
     except BaseException:
         run_dir.close()
         raise
@@ -251,19 +291,15 @@ class RAEAlgorithm(runner.Algorithm):
     eval_name = "reconstruction_error"
     progress_desc = "rae"
 
-    def __init__(self, cfg: dict, rcfg: RAEConfig, venv, policy: Callable | None):
-        self.cfg, self.rcfg, self.n_stack = cfg, rcfg, venv.config.n_stack
+    def __init__(self, cfg: dict, rcfg: RAEConfig, progs: Programs):
+        self.cfg, self.rcfg, self.n_stack = cfg, rcfg, progs.venv.config.n_stack
         self.num_envs, self.steps_per_epoch = rcfg.num_envs, rcfg.epoch_steps
-        self.nets = nets = make_nets(rcfg, self.n_stack)
-        self.epoch = jax.jit(make_epoch(venv, rcfg, self.n_stack, policy), donate_argnums=0)
-        init = functools.partial(init_carry, venv, rcfg)
-        self.init = jax.jit(init)
-        self.template = lambda key: template(init, key)
+        self.nets = make_nets(rcfg, self.n_stack)
+        self.epoch, self.init = progs.epoch, progs.init
+        self.template = lambda key: template(progs.raw_init, key)
         testset = evaluate.load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
                                                 dict(cfg["env"].get("options") or {}))
-        n_stack = self.n_stack
-        self._error = evaluate.jit_on_testset(
-            lambda enc, dec, ts: reconstruction_error(nets, enc, dec, ts, n_stack), testset, keys=("observations",))
+        self._error = evaluate.bind_testset(progs.error, testset, keys=("observations",))
 
     def evaluate(self, carry) -> float:
         return self._error(carry.rae.enc, carry.rae.dec)
@@ -299,13 +335,19 @@ def register_resolvers() -> None:
 
 
 def main() -> None:
-    """``python -m xsrl_jax.rae``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py."""
+    """``python -m xsrl_jax.rae``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py;
+    with ``seeds=[...]`` / ``rae.explor=[false,true]`` a population (xsrl_jax/population_cli.py)."""
     from envs_mjx import xla_flags
     from xsrl_jax import cli_config  # cli: call site
     from xsrl_jax.checkpoint import CheckpointError
 
-    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
+    import sys
 
+    from xsrl_jax import population_cli
+
+    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
+    if population_cli.wanted("rae", sys.argv[1:]):  # seeds=[...] / rae.explor=[false,true]: one population
+        return population_cli.main("rae", sys.argv[1:])
     config.register()
     register_resolvers()
     cli_config.cli("rae", "conf_transfer", "rae", run, checks=cli_config.check_rae, errors=(RAEError, CheckpointError),

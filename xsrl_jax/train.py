@@ -1,7 +1,9 @@
 """Training CLI: ``python -m xsrl_jax.train env=cheetah algo=xsrl seed=0 [key=value ...]`` (Hydra).
 
 Config groups: ``env/`` (pendulum, cheetah), ``algo/`` (xsrl, xsrl_maxent, xsrl_random), ``preset/`` (quick).
-Multirun over seeds: ``python -m xsrl_jax.train -m seed=0,1,2``. A run directory holds the resolved config, the
+Several seeds / variants as one population (one vmapped program per algo):
+``python -m xsrl_jax.train seeds=[0,1,2] algos=[xsrl,xsrl_random]`` (xsrl_jax/population_cli.py); Hydra's multirun,
+one run after another: ``python -m xsrl_jax.train -m seed=0,1,2``. A run directory holds the resolved config, the
 TensorBoard events and ``metrics.jsonl``, reconstructions and policy videos, Orbax checkpoints (one per epoch) and
 ``summary.json``. ``resume=true`` continues a killed run bit-for-bit from its last checkpoint (``resume=auto``: or
 starts it where there is none); refusals, Ctrl-C and the run's log: ``xsrl_jax/cli_config.py``.
@@ -320,10 +322,16 @@ def _rollout_frames(env, xcfg, spec, steps):
 
 
 def main() -> None:
-    """``python -m xsrl_jax.train``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py."""
+    """``python -m xsrl_jax.train``: checks, refusals, Ctrl-C and the run's log lines in xsrl_jax/cli_config.py;
+    with ``seeds=[...]`` / ``algos=[...]`` a population (xsrl_jax/population_cli.py)."""
+    import sys
+
     from envs_mjx import xla_flags
+    from xsrl_jax import population_cli
 
     xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
+    if population_cli.wanted("train", sys.argv[1:]):  # seeds=[...] / algos=[...]: one population
+        return population_cli.main("train", sys.argv[1:])
     config.register()
     cli_config.cli("train", "conf", "config", run, checks=cli_config.check_train,
                    errors=(TrainingError, CheckpointError),
