@@ -5,16 +5,19 @@
 
 Per env, in this order (cheapest and most needed first), each job a CLI of this project in its own process:
 1. ``xsrl_jax.transfer repr=ground_truth`` (its policy is RAE-explor's expert on pendulum/cheetah; a Table 4 row);
-2. ``xsrl_jax.train algo=xsrl`` (XSRL pretraining, ``--srl-steps`` budget, early stopping as the original);
-3. ``xsrl_jax.rae`` and ``xsrl_jax.rae rae.explor=true`` (the RAE baselines, same budget);
+2. ``xsrl_jax.train algos=[xsrl] seeds=[...]`` (XSRL pretraining of every seed as one population, ``--srl-steps``
+   budget, early stopping per member as the original);
+3. ``xsrl_jax.rae seeds=[...]`` and ``xsrl_jax.rae seeds=[...] rae.explor=true`` (the RAE baselines, same budget, one
+   population each: RAE-explor waits for the ground-truth policy, so the two are separate processes);
 4. ``xsrl_jax.transfer`` on xsrl, rae, rae_explor, random_network, open_loop (and position on the pendulum);
 5. maze only: ``scripts/figure6.py`` (XSRL vs MaxEnt vs random, with and without the distractor);
 then ``scripts/table4.py`` over everything, and ``--pack DIR`` copies the results without the checkpoints to DIR
 (the report's markdown/JSON/figures, Figure 6 and one tarball of every run's JSON).
 
-Resumable: a job whose result is on disk (``summary.json`` for pretraining, ``result.json`` for transfer) is not
-run again; a pretraining job cut by ``--time-limit`` (SIGTERM, then SIGKILL) continues from its last epoch
-checkpoint next time (``resume=true``); a cut SAC run starts over (Brax SAC keeps no checkpoint). Every job gets
+Resumable: a job whose result is on disk (``summary.json`` of every member for a pretraining population,
+``result.json`` for transfer) is not run again; a population leaves out its members that have a ``summary.json``; one
+cut by ``--time-limit`` (SIGTERM, then SIGKILL) continues from its members' last epoch checkpoints next time
+(``resume=true``); a cut SAC run starts over (Brax SAC keeps no checkpoint). Every job gets
 the time that is left, so a round ends on time and the next round picks up where it stopped.
 """
 
@@ -59,15 +62,25 @@ def _tail(path: str | None, n: int = 12) -> list[str]:
         return [ln.rstrip()[-300:] for ln in f.readlines()[-n:]]
 
 
+def _paths(done) -> list[str]:
+    return [done] if isinstance(done, str) else list(done)
+
+
+def _exist(done) -> bool:
+    """Whether a job is done: its file exists (a population's: every member's)."""
+    return all(os.path.exists(p) for p in _paths(done))
+
+
 def run_jobs(jobs: list, clock: Clock, log: list, min_s: float, parallel: int = 1, marks: set = frozenset(),
              logdir: str | None = None, poll_s: float = 0.5) -> dict[str, str]:
-    """Runs (name, cmd, done, needs) jobs, at most ``parallel`` at once, each in the order given once the files in
+    """Runs (name, cmd, done, needs) jobs (``done``: a path or a list of paths, all written when the job is done),
+    at most ``parallel`` at once, each in the order given once the files in
     ``needs`` exist; a job whose needs can no longer appear (their job failed, was cut or skipped) is skipped. A job
     is not started with less than ``min_s`` seconds left; at the time limit every running job is cut (SIGTERM, then
     SIGKILL after 30 s). With ``logdir`` each job's output goes to ``logdir/<name>.log`` (its tail is printed and
     logged when it fails), else to this process's stdout. Returns each job's status."""
     status: dict[str, str] = {}
-    producer = {done: name for name, _, done, _ in jobs}
+    producer = {path: name for name, _, done, _ in jobs for path in _paths(done)}
     pending = list(jobs)
     running: dict[str, tuple] = {}  # name -> (Popen, t0, log path, done)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [ROOT, HERE, os.environ.get("PYTHONPATH")])))
@@ -90,7 +103,7 @@ def run_jobs(jobs: list, clock: Clock, log: list, min_s: float, parallel: int = 
         started = False
         for job in list(pending):  # start what can start, in order
             name, cmd, done, needs = job
-            if os.path.exists(done):
+            if _exist(done):
                 pending.remove(job)
                 status[name] = "done"
                 log.append({"job": name, "status": "done"})
@@ -135,7 +148,7 @@ def run_jobs(jobs: list, clock: Clock, log: list, min_s: float, parallel: int = 
             del running[name]
             if name in marks and rc == 0:
                 open(done, "w").close()
-            finish(name, "ran" if rc == 0 and os.path.exists(done) else "failed", rc, t0, path)
+            finish(name, "ran" if rc == 0 and _exist(done) else "failed", rc, t0, path)
         if clock.left() <= 0:
             for name, (p, t0, path, done) in list(running.items()):
                 os.killpg(p.pid, signal.SIGTERM)
@@ -179,24 +192,25 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
     gt_dir = os.path.join(tr, env, f"ground_truth_s{seeds[0]}")
     for seed in seeds:  # 1. the ground-truth policy first: RAE-explor's expert needs it
         transfer("ground_truth", seed)
-    for seed in seeds:  # 2. XSRL
-        d = os.path.join(srl, f"{env}_xsrl_s{seed}")
-        jobs.append((f"{env}/xsrl_s{seed}", [py, "-m", "xsrl_jax.train", f"env={env}", "algo=xsrl", f"seed={seed}",
-                                             f"run_dir={d}", f"resume={_has_ckpt(d)}", "video_every=0", *common,
-                                             *train_q, *srl_budget], os.path.join(d, "summary.json"), []))
-    for seed in seeds:  # 3. RAE and RAE-explor
-        for explor in (False, True):
-            name = "rae_explor" if explor else "rae"
-            d = os.path.join(srl, f"{env}_{name}_s{seed}")
-            cmd = [py, "-m", "xsrl_jax.rae", f"env={env}", f"seed={seed}", f"run_dir={d}", f"resume={_has_ckpt(d)}",
-                   *common, *rae_q, *srl_budget]
-            needs = []
-            if explor:
-                cmd.append("rae.explor=true")
-                if env != "maze":
-                    cmd.append(f"rae.explor_policy={gt_dir}")
-                    needs.append(os.path.join(gt_dir, "result.json"))
-            jobs.append((f"{env}/{name}_s{seed}", cmd, os.path.join(d, "summary.json"), needs))
+    # 2. XSRL, 3. RAE and RAE-explor: one population process each (every seed in one vmapped program); a member
+    # whose summary.json exists is left out, and the population continues its members' checkpoints
+    for family in ("xsrl", "rae", "rae_explor"):
+        dirs = {seed: os.path.join(srl, f"{env}_{family}_s{seed}") for seed in seeds}
+        todo = [s for s in seeds if not os.path.exists(os.path.join(dirs[s], "summary.json"))] or seeds
+        template = os.path.join(srl, "{env}_{algo}_s{seed}")
+        members = [f"seeds=[{','.join(map(str, todo))}]", f"run_dir={template}", f"resume={_resume(dirs, todo)}"]
+        if family == "xsrl":
+            cmd = [py, "-m", "xsrl_jax.train", f"env={env}", "algos=[xsrl]", *members, "video_every=0", *common,
+                   *train_q, *srl_budget]
+        else:
+            cmd = [py, "-m", "xsrl_jax.rae", f"env={env}", *members, *common, *rae_q, *srl_budget]
+        needs = []
+        if family == "rae_explor":
+            cmd.append("rae.explor=true")
+            if env != "maze":
+                cmd.append(f"rae.explor_policy={gt_dir}")
+                needs.append(os.path.join(gt_dir, "result.json"))
+        jobs.append((f"{env}/{family}", cmd, [os.path.join(dirs[s], "summary.json") for s in todo], needs))
     for seed in seeds:  # 4. SAC on every other representation
         for r in TRANSFER_REPRS[env]:
             if r == "ground_truth":
@@ -216,9 +230,15 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
     return jobs
 
 
-def _has_ckpt(d: str) -> str:
+def _has_ckpt(d: str) -> bool:
     c = os.path.join(d, "checkpoints")
-    return str(os.path.isdir(c) and any(n.isdigit() for n in os.listdir(c))).lower()
+    return os.path.isdir(c) and any(n.isdigit() for n in os.listdir(c))
+
+
+def _resume(dirs: dict, seeds: list[int]) -> str:
+    """resume= for a population of ``seeds``: true if every member has a checkpoint, false if none, else auto."""
+    have = [_has_ckpt(dirs[s]) for s in seeds]
+    return "true" if all(have) else "false" if not any(have) else "auto"
 
 
 def pack(out: str, report: str, dest: str) -> list[str]:

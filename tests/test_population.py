@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import evaluate, population, runs, train
+from xsrl_jax import config, evaluate, population, population_rae, rae, runs, train
 from xsrl_jax.checkpoint import Checkpointer
 from xsrl_jax.logging import read_metrics
 
@@ -140,3 +140,68 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
     assert out[1]["stopped"] == "max_epochs" and out[1]["epochs"] == 3
     assert ck(part / "s0").latest_step() == 2 and ck(part / "s1").latest_step() == 3
     assert json.load(open(part / "s1" / "summary.json"))["epochs"] == 3
+
+
+# ------------------------------------------------------------------------------------------------------- RAE
+# a small RAE: 2 agents, 8-step epochs
+RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false"]
+
+
+def _rae_config(run_dir, overrides):
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    config.register()
+    rae.register_resolvers()
+    with initialize_config_module("xsrl_jax.conf_transfer", version_base="1.3"):
+        cfg = compose("rae", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def _worst_leaf(a, b):
+    """The largest relative norm of a leaf's difference (leaves of norm 0 in ``b``: the absolute norm)."""
+    worst = 0.0
+    for x, y in zip(_np(a), _np(b)):
+        x, y = x.astype(np.float64), y.astype(np.float64)
+        worst = max(worst, np.linalg.norm(x - y) / max(np.linalg.norm(y), 1.0 if not np.any(y) else 0.0))
+    return worst
+
+
+def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp_path):
+    seeds, epochs = (0, 1), 3
+    cfgs = [_rae_config(tmp_path / "pop" / f"s{s}", RAE_SMALL + [f"seed={s}", f"max_epochs={epochs}"]) for s in seeds]
+    rcfg = rae.rae_config(cfgs[0]["rae"], 2)
+    g = population_rae.group_programs(cfgs[0]["env"], rcfg)
+    pop = g.init(population.seed_keys(seeds))
+    solo = [g.progs.init(jax.random.PRNGKey(s)) for s in seeds]
+    for k in range(2):  # the solo run's initial state of the seed, bit for bit
+        _assert_same(population.member(pop, k), solo[k])
+    # one epoch of both members: member k = the solo epoch of its seed, every leaf of the carry (networks, Adam
+    # states, env states, keys) within the bound; the actions are random (from the keys), so the env states are
+    # the solo run's exactly and only the networks' rounding differs
+    pop, logs, finite = g.epoch(pop, jnp.asarray([True, True]), {})
+    assert finite.tolist() == [True, True] and np.asarray(logs["loss"]).shape == (2, 8)
+    for k in range(2):
+        solo_k, solo_logs = g.progs.epoch(solo[k])
+        rel = np.abs(np.asarray(logs["loss"])[k] / np.asarray(solo_logs["loss"]) - 1)
+        worst = _worst_leaf(population.member(pop, k), solo_k)
+        print(f"member {k}: loss relative difference max {rel.max():.1e}, carry leaves {worst:.1e}")
+        assert rel.max() < LOSS_RTOL and worst < PARAM_RTOL
+        _assert_same(population.member(pop, k).env_state, solo_k.env_state)
+
+    # the driver: each member's run directory is the solo RAE run's of its seed (files, config, numbers); over
+    # 3 epochs (24 Adam steps) the test-set reconstruction error stays within the same bound
+    out = population_rae.run(cfgs)
+    assert [s["epochs"] for s in out] == [epochs, epochs] and all(s["stopped"] == "max_epochs" for s in out)
+    ref = rae.run(_rae_config(tmp_path / "solo", RAE_SMALL + ["seed=0", f"max_epochs={epochs}"]))
+    assert _files(tmp_path / "pop" / "s0") == _files(tmp_path / "solo")
+    assert json.load(open(tmp_path / "pop" / "s0" / "config.json")) == {
+        **json.load(open(tmp_path / "solo" / "config.json")), "run_dir": str(tmp_path / "pop" / "s0")}
+    assert {k for k in out[0]} == {k for k in ref} and out[0]["explor"] is False
+    print("epoch losses, member 0 / solo - 1:", np.asarray(out[0]["loss_history"]) / ref["loss_history"] - 1)
+    print("test error, member 0 / solo - 1:", out[0]["test_reconstruction_error"] / ref["test_reconstruction_error"] - 1)
+    np.testing.assert_allclose(out[0]["loss_history"], ref["loss_history"], rtol=LOSS_RTOL)
+    np.testing.assert_allclose(out[0]["test_reconstruction_error"], ref["test_reconstruction_error"], rtol=LOSS_RTOL)
+    assert not np.allclose(out[1]["loss_history"], ref["loss_history"], rtol=LOSS_RTOL)  # seed 1 is another run
+    ev = evaluate.evaluate_run(str(tmp_path / "pop" / "s1"))  # the evaluation CLI reads a member's directory
+    assert ev["epoch"] == epochs and "RAE" in ev["probes"]

@@ -22,27 +22,53 @@ def _args(tmp_path, **kw):
 
 
 def test_jobs_order_and_dependencies(tmp_path):
-    jobs = reproduce.jobs_for("pendulum", [0, 1], _args(tmp_path, srl_steps=4096, sac_steps=1000))
+    jobs = reproduce.jobs_for("pendulum", [0, 1, 2], _args(tmp_path, srl_steps=4096, sac_steps=1000))
     names = [j[0] for j in jobs]
     # the ground-truth policies come first (RAE-explor's expert), then XSRL, RAE(-explor), then the other transfers
-    assert names[:2] == ["pendulum/transfer/ground_truth_s0", "pendulum/transfer/ground_truth_s1"]
-    assert names.index("pendulum/xsrl_s0") < names.index("pendulum/transfer/xsrl_s0")
-    assert names.index("pendulum/rae_explor_s1") < names.index("pendulum/transfer/rae_explor_s1")
+    assert names[:3] == [f"pendulum/transfer/ground_truth_s{s}" for s in range(3)]
+    # one population process per algorithm family, every seed in it
+    assert [n for n in names if "/transfer/" not in n] == ["pendulum/xsrl", "pendulum/rae", "pendulum/rae_explor"]
+    assert names.index("pendulum/xsrl") < names.index("pendulum/transfer/xsrl_s0")
+    assert names.index("pendulum/rae_explor") < names.index("pendulum/transfer/rae_explor_s1")
     cmd = dict((j[0], j[1]) for j in jobs)
-    explor = cmd["pendulum/rae_explor_s1"]
-    assert "rae.explor=true" in explor
+    done = dict((j[0], j[2]) for j in jobs)
+    srl = os.path.join(str(tmp_path / "repro"), "srl")
+    for fam in ("xsrl", "rae", "rae_explor"):
+        assert "seeds=[0,1,2]" in cmd[f"pendulum/{fam}"] and "resume=false" in cmd[f"pendulum/{fam}"]
+        assert f"run_dir={os.path.join(srl, '{env}_{algo}_s{seed}')}" in cmd[f"pendulum/{fam}"]
+        assert done[f"pendulum/{fam}"] == [os.path.join(srl, f"pendulum_{fam}_s{s}", "summary.json") for s in range(3)]
+    assert "algos=[xsrl]" in cmd["pendulum/xsrl"] and cmd["pendulum/rae"][2] == "xsrl_jax.rae"
+    explor = cmd["pendulum/rae_explor"]
+    assert "rae.explor=true" in explor and "rae.explor=true" not in cmd["pendulum/rae"]
     assert any(c.startswith("rae.explor_policy=") and c.endswith("ground_truth_s0") for c in explor)
-    assert "max_steps=4096" in cmd["pendulum/xsrl_s0"] and "preset=quick" in cmd["pendulum/xsrl_s0"]
+    assert "max_steps=4096" in cmd["pendulum/xsrl"] and "preset=quick" in cmd["pendulum/xsrl"]
     assert "sac.num_timesteps=1000" in cmd["pendulum/transfer/position_s0"]
-    t = cmd["pendulum/transfer/rae_explor_s0"]
-    assert "repr=rae" in t and any(c.endswith(os.path.join("srl", "pendulum_rae_explor_s0")) for c in t)
+    t = dict((j[0], j) for j in jobs)["pendulum/transfer/rae_explor_s0"]
+    assert "repr=rae" in t[1] and any(c.endswith(os.path.join("srl", "pendulum_rae_explor_s0")) for c in t[1])
+    assert t[3] == [os.path.join(srl, "pendulum_rae_explor_s0", "summary.json")]  # written by pendulum/rae_explor
     # every pendulum representation of Table 4 is there, the maze has no 'position' but has Figure 6
     assert {n.split("/")[-1] for n in names if "/transfer/" in n} >= {
         f"{r}_s0" for r in reproduce.TRANSFER_REPRS["pendulum"]}
     maze = [j[0] for j in reproduce.jobs_for("maze", [0], _args(tmp_path))]
     assert "maze/figure6" in maze and "maze/transfer/position_s0" not in maze
-    explor_maze = dict((j[0], j[1]) for j in reproduce.jobs_for("maze", [0], _args(tmp_path)))["maze/rae_explor_s0"]
+    explor_maze = dict((j[0], j[1]) for j in reproduce.jobs_for("maze", [0], _args(tmp_path)))["maze/rae_explor"]
     assert not any(c.startswith("rae.explor_policy=") for c in explor_maze)  # maze: random resets, no expert
+    # a finished member is left out of the next round's population, a cut one resumes; all finished: done
+    for s, files in ((0, ["summary.json", "checkpoints/3/x"]), (1, ["checkpoints/2/x"])):
+        for f in files:
+            p = tmp_path / "repro" / "srl" / f"pendulum_xsrl_s{s}" / f
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text("{}")
+    again = dict((j[0], j) for j in reproduce.jobs_for("pendulum", [0, 1], _args(tmp_path)))["pendulum/xsrl"]
+    assert "seeds=[1]" in again[1] and "resume=true" in again[1]
+    assert again[2] == [os.path.join(srl, "pendulum_xsrl_s1", "summary.json")]
+    (tmp_path / "repro" / "srl" / "pendulum_xsrl_s2" / "checkpoints").mkdir(parents=True)
+    mixed = dict((j[0], j) for j in reproduce.jobs_for("pendulum", [1, 2], _args(tmp_path)))["pendulum/xsrl"]
+    assert "seeds=[1,2]" in mixed[1] and "resume=auto" in mixed[1]  # seed 2 has no checkpoint yet
+    (tmp_path / "repro" / "srl" / "pendulum_xsrl_s1" / "summary.json").write_text("{}")
+    st = reproduce.run_jobs([dict((j[0], j) for j in reproduce.jobs_for("pendulum", [0, 1], _args(tmp_path)))[
+        "pendulum/xsrl"]], reproduce.Clock(0), [], 0)
+    assert st == {"pendulum/xsrl": "done"}  # every member has its summary: not run again
 
 
 def test_run_job_skips_done_and_cuts_on_time(tmp_path):
