@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +16,7 @@ from xsrl_jax import config, evaluate, population, population_rae, rae, runs, tr
 from xsrl_jax.checkpoint import Checkpointer
 from xsrl_jax.logging import read_metrics
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py
 # a small XSRL: 4 agents (two per policy), 16-step epochs, intrinsic sampling every 2 steps, policy updates every 8
 SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epoch_steps=16", "video_every=0",
@@ -140,6 +143,34 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
     assert out[1]["stopped"] == "max_epochs" and out[1]["epochs"] == 3
     assert ck(part / "s0").latest_step() == 2 and ck(part / "s1").latest_step() == 3
     assert json.load(open(part / "s1" / "summary.json"))["epochs"] == 3
+
+
+def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tmp_path):
+    """The documented command (seeds= x algos=), as a user runs it: one run directory per member."""
+    root = tmp_path / "pop"
+    base = [sys.executable, "-m", "xsrl_jax.train", "env=pendulum", f"testset_dir={TESTSETS}", *SMALL]
+    bad = subprocess.run(base + ["seeds=[0,x]", f"run_dir={root}"], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode == 2 and "'x' is not a seed" in bad.stderr and "Traceback" not in bad.stderr
+    assert not root.exists()  # a refused command writes nothing
+    p = subprocess.run(base + ["seeds=[0,1]", "algos=[xsrl]", "max_epochs=1", f"run_dir={root}"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=3600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    printed = json.loads(p.stdout[p.stdout.rindex("\n[") + 1:])
+    for seed, s in zip((0, 1), printed):
+        d = root / f"xsrl_s{seed}"
+        assert s["run_dir"] == str(d) and s["stopped"] == "max_epochs" and s["epochs"] == 1
+        assert json.load(open(d / "config.json"))["seed"] == seed and json.load(open(d / "summary.json"))["epochs"] == 1
+        assert "seeds=[0,1]" in open(d / "train.log").readline()
+    ev = subprocess.run([sys.executable, "-m", "xsrl_jax.evaluate", f"run_dir={root / 'xsrl_s1'}"], cwd=ROOT,
+                        capture_output=True, text=True, timeout=1800)
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    assert json.load(open(root / "xsrl_s1" / "eval.json"))["epoch"] == 1
+    # the transfer CLI's representation of a member (its frozen phi from the member's checkpoint)
+    from xsrl_jax import representations
+
+    env = representations.make_task_env("pendulum")
+    rep = representations.make_repr(env, {"name": "xsrl", "run_dir": str(root / "xsrl_s0")})
+    assert rep.dim == 20 and rep.meta["epoch"] == 1
 
 
 # ------------------------------------------------------------------------------------------------------- RAE

@@ -215,7 +215,9 @@ def main(program: str, argv: list[str] | None = None) -> None:
     hint = " ".join(["python -m", f"xsrl_jax.{program}",
                      *map(shlex.quote, [a for a in argv if not a.startswith("resume=")]), "resume=auto"])
     try:
-        summaries = interrupt.run_interruptible(lambda _: run(cfgs), {}, resume_command=hint)
+        # Ctrl-C: the message names member 0's kept epoch (the members save each epoch together)
+        summaries = interrupt.run_interruptible(lambda _: run(cfgs), {}, run_dir=cfgs[0]["run_dir"],
+                                                resume_command=hint)
     except (ConfigError, Refusal) as e:
         _exit(f"error: {_one_line(e)}", 2)
     except errors as e:
