@@ -119,9 +119,7 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
     assert not np.allclose(full[1]["loss_history"], solo["loss_history"], rtol=LOSS_RTOL)  # seed 1 is another run
     ck = lambda d: Checkpointer(str(d / "checkpoints"))  # noqa: E731
     tmpl = train.programs(ENV, XCFG).init(jax.random.PRNGKey(0))
-    # the evaluation CLI's library function reads a member's run directory
-    ev = evaluate.evaluate_run(str(tmp_path / "full" / "s1"))
-    assert ev["epoch"] == 2 and np.isclose(ev["test_next_frame_error"], full[1]["test_next_frame_error"], rtol=1e-5)
+    # (the evaluation CLI on a member's directory: test_train_cli_population_...)
 
     # stopped after one epoch, then resumed to two: every member as the uninterrupted population's
     part = tmp_path / "part"
@@ -164,7 +162,8 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
     ev = subprocess.run([sys.executable, "-m", "xsrl_jax.evaluate", f"run_dir={root / 'xsrl_s1'}"], cwd=ROOT,
                         capture_output=True, text=True, timeout=1800)
     assert ev.returncode == 0, ev.stderr[-3000:]
-    assert json.load(open(root / "xsrl_s1" / "eval.json"))["epoch"] == 1
+    ev = json.load(open(root / "xsrl_s1" / "eval.json"))
+    assert ev["epoch"] == 1 and np.isclose(ev["test_next_frame_error"], printed[1]["test_next_frame_error"], rtol=1e-5)
     # the transfer CLI's representation of a member (its frozen phi from the member's checkpoint)
     from xsrl_jax import representations
 
