@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import config, evaluate, population, population_rae, rae, runs, train
+from xsrl_jax import config, population, population_rae, rae, representations, runs, train
 from xsrl_jax.checkpoint import Checkpointer
 from xsrl_jax.logging import read_metrics
 
@@ -165,8 +165,6 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
     ev = json.load(open(root / "xsrl_s1" / "eval.json"))
     assert ev["epoch"] == 1 and np.isclose(ev["test_next_frame_error"], printed[1]["test_next_frame_error"], rtol=1e-5)
     # the transfer CLI's representation of a member (its frozen phi from the member's checkpoint)
-    from xsrl_jax import representations
-
     env = representations.make_task_env("pendulum")
     rep = representations.make_repr(env, {"name": "xsrl", "run_dir": str(root / "xsrl_s0")})
     assert rep.dim == 20 and rep.meta["epoch"] == 1
@@ -174,7 +172,8 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
 
 # ------------------------------------------------------------------------------------------------------- RAE
 # a small RAE: 2 agents, 8-step epochs
-RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false"]
+RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
+             "probe_every=0"]
 
 
 def _rae_config(run_dir, overrides):
@@ -189,12 +188,15 @@ def _rae_config(run_dir, overrides):
 
 
 def _worst_leaf(a, b):
-    """The largest relative norm of a leaf's difference (leaves of norm 0 in ``b``: the absolute norm)."""
-    worst = 0.0
-    for x, y in zip(_np(a), _np(b)):
-        x, y = x.astype(np.float64), y.astype(np.float64)
-        worst = max(worst, np.linalg.norm(x - y) / max(np.linalg.norm(y), 1.0 if not np.any(y) else 0.0))
-    return worst
+    """The largest relative norm of a leaf's difference (leaves of norm 0 in ``b``: the absolute norm), and its
+    path."""
+    worst, where = 0.0, None
+    for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(a)[0], _np(b)):
+        x, y = np.asarray(x, np.float64), y.astype(np.float64)
+        d = np.linalg.norm(x - y) / max(np.linalg.norm(y), 1.0 if not np.any(y) else 0.0)
+        if d > worst:
+            worst, where = d, jax.tree_util.keystr(path)
+    return worst, where
 
 
 def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp_path):
@@ -214,8 +216,8 @@ def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp
     for k in range(2):
         solo_k, solo_logs = g.progs.epoch(solo[k])
         rel = np.abs(np.asarray(logs["loss"])[k] / np.asarray(solo_logs["loss"]) - 1)
-        worst = _worst_leaf(population.member(pop, k), solo_k)
-        print(f"member {k}: loss relative difference max {rel.max():.1e}, carry leaves {worst:.1e}")
+        worst, where = _worst_leaf(population.member(pop, k), solo_k)
+        print(f"member {k}: loss relative difference max {rel.max():.1e}, carry leaves {worst:.1e} ({where})")
         assert rel.max() < LOSS_RTOL and worst < PARAM_RTOL
         _assert_same(population.member(pop, k).env_state, solo_k.env_state)
 
@@ -229,9 +231,11 @@ def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp
         **json.load(open(tmp_path / "solo" / "config.json")), "run_dir": str(tmp_path / "pop" / "s0")}
     assert {k for k in out[0]} == {k for k in ref} and out[0]["explor"] is False
     print("epoch losses, member 0 / solo - 1:", np.asarray(out[0]["loss_history"]) / ref["loss_history"] - 1)
-    print("test error, member 0 / solo - 1:", out[0]["test_reconstruction_error"] / ref["test_reconstruction_error"] - 1)
+    print("test error, member 0 / solo - 1:",
+          out[0]["test_reconstruction_error"] / ref["test_reconstruction_error"] - 1)
     np.testing.assert_allclose(out[0]["loss_history"], ref["loss_history"], rtol=LOSS_RTOL)
     np.testing.assert_allclose(out[0]["test_reconstruction_error"], ref["test_reconstruction_error"], rtol=LOSS_RTOL)
     assert not np.allclose(out[1]["loss_history"], ref["loss_history"], rtol=LOSS_RTOL)  # seed 1 is another run
-    ev = evaluate.evaluate_run(str(tmp_path / "pop" / "s1"))  # the evaluation CLI reads a member's directory
-    assert ev["epoch"] == epochs and "RAE" in ev["probes"]
+    # the transfer CLI's representation of a member: its encoder from the member's last checkpoint
+    loaded = rae.load_encoder(str(tmp_path / "pop" / "s1"), representations.make_task_env("pendulum"))
+    assert loaded["epoch"] == epochs and loaded["explor"] is False
