@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import evaluate, population, runs, train
+from xsrl_jax import config, population, population_rae, rae, representations, runs, train
 from xsrl_jax.checkpoint import Checkpointer
 from xsrl_jax.logging import read_metrics
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py
 # a small XSRL: 4 agents (two per policy), 16-step epochs, intrinsic sampling every 2 steps, policy updates every 8
 SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epoch_steps=16", "video_every=0",
@@ -116,9 +119,7 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
     assert not np.allclose(full[1]["loss_history"], solo["loss_history"], rtol=LOSS_RTOL)  # seed 1 is another run
     ck = lambda d: Checkpointer(str(d / "checkpoints"))  # noqa: E731
     tmpl = train.programs(ENV, XCFG).init(jax.random.PRNGKey(0))
-    # the evaluation CLI's library function reads a member's run directory
-    ev = evaluate.evaluate_run(str(tmp_path / "full" / "s1"))
-    assert ev["epoch"] == 2 and np.isclose(ev["test_next_frame_error"], full[1]["test_next_frame_error"], rtol=1e-5)
+    # (the evaluation CLI on a member's directory: test_train_cli_population_...)
 
     # stopped after one epoch, then resumed to two: every member as the uninterrupted population's
     part = tmp_path / "part"
@@ -140,3 +141,101 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
     assert out[1]["stopped"] == "max_epochs" and out[1]["epochs"] == 3
     assert ck(part / "s0").latest_step() == 2 and ck(part / "s1").latest_step() == 3
     assert json.load(open(part / "s1" / "summary.json"))["epochs"] == 3
+
+
+def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tmp_path):
+    """The documented command (seeds= x algos=), as a user runs it: one run directory per member."""
+    root = tmp_path / "pop"
+    base = [sys.executable, "-m", "xsrl_jax.train", "env=pendulum", f"testset_dir={TESTSETS}", *SMALL]
+    bad = subprocess.run(base + ["seeds=[0,x]", f"run_dir={root}"], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode == 2 and "'x' is not a seed" in bad.stderr and "Traceback" not in bad.stderr
+    assert not root.exists()  # a refused command writes nothing
+    p = subprocess.run(base + ["seeds=[0,1]", "algos=[xsrl]", "max_epochs=1", f"run_dir={root}"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=3600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    printed = json.loads(p.stdout[p.stdout.rindex("\n[") + 1:])
+    for seed, s in zip((0, 1), printed):
+        d = root / f"xsrl_s{seed}"
+        assert s["run_dir"] == str(d) and s["stopped"] == "max_epochs" and s["epochs"] == 1
+        assert json.load(open(d / "config.json"))["seed"] == seed and json.load(open(d / "summary.json"))["epochs"] == 1
+        assert "seeds=[0,1]" in open(d / "train.log").readline()
+    ev = subprocess.run([sys.executable, "-m", "xsrl_jax.evaluate", f"run_dir={root / 'xsrl_s1'}"], cwd=ROOT,
+                        capture_output=True, text=True, timeout=1800)
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    ev = json.load(open(root / "xsrl_s1" / "eval.json"))
+    assert ev["epoch"] == 1 and np.isclose(ev["test_next_frame_error"], printed[1]["test_next_frame_error"], rtol=1e-5)
+    # the transfer CLI's representation of a member (its frozen phi from the member's checkpoint)
+    env = representations.make_task_env("pendulum")
+    rep = representations.make_repr(env, {"name": "xsrl", "run_dir": str(root / "xsrl_s0")})
+    assert rep.dim == 20 and rep.meta["epoch"] == 1
+
+
+# ------------------------------------------------------------------------------------------------------- RAE
+# a small RAE: 2 agents, 8-step epochs
+RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
+             "probe_every=0"]
+
+
+def _rae_config(run_dir, overrides):
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    config.register()
+    rae.register_resolvers()
+    with initialize_config_module("xsrl_jax.conf_transfer", version_base="1.3"):
+        cfg = compose("rae", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def _worst_leaf(a, b):
+    """The largest relative norm of a leaf's difference (leaves of norm 0 in ``b``: the absolute norm), and its
+    path."""
+    worst, where = 0.0, None
+    for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(a)[0], _np(b)):
+        x, y = np.asarray(x, np.float64), y.astype(np.float64)
+        d = np.linalg.norm(x - y) / max(np.linalg.norm(y), 1.0 if not np.any(y) else 0.0)
+        if d > worst:
+            worst, where = d, jax.tree_util.keystr(path)
+    return worst, where
+
+
+def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp_path):
+    seeds, epochs = (0, 1), 3
+    cfgs = [_rae_config(tmp_path / "pop" / f"s{s}", RAE_SMALL + [f"seed={s}", f"max_epochs={epochs}"]) for s in seeds]
+    rcfg = rae.rae_config(cfgs[0]["rae"], 2)
+    g = population_rae.group_programs(cfgs[0]["env"], rcfg)
+    pop = g.init(population.seed_keys(seeds))
+    solo = [g.progs.init(jax.random.PRNGKey(s)) for s in seeds]
+    for k in range(2):  # the solo run's initial state of the seed, bit for bit
+        _assert_same(population.member(pop, k), solo[k])
+    # one epoch of both members: member k = the solo epoch of its seed, every leaf of the carry (networks, Adam
+    # states, env states, keys) within the bound; the actions are random (from the keys), so the env states are
+    # the solo run's exactly and only the networks' rounding differs
+    pop, logs, finite = g.epoch(pop, jnp.asarray([True, True]), {})
+    assert finite.tolist() == [True, True] and np.asarray(logs["loss"]).shape == (2, 8)
+    for k in range(2):
+        solo_k, solo_logs = g.progs.epoch(solo[k])
+        rel = np.abs(np.asarray(logs["loss"])[k] / np.asarray(solo_logs["loss"]) - 1)
+        worst, where = _worst_leaf(population.member(pop, k), solo_k)
+        print(f"member {k}: loss relative difference max {rel.max():.1e}, carry leaves {worst:.1e} ({where})")
+        assert rel.max() < LOSS_RTOL and worst < PARAM_RTOL
+        _assert_same(population.member(pop, k).env_state, solo_k.env_state)
+
+    # the driver: each member's run directory is the solo RAE run's of its seed (files, config, numbers); over
+    # 3 epochs (24 Adam steps) the test-set reconstruction error stays within the same bound
+    out = population_rae.run(cfgs)
+    assert [s["epochs"] for s in out] == [epochs, epochs] and all(s["stopped"] == "max_epochs" for s in out)
+    ref = rae.run(_rae_config(tmp_path / "solo", RAE_SMALL + ["seed=0", f"max_epochs={epochs}"]))
+    assert _files(tmp_path / "pop" / "s0") == _files(tmp_path / "solo")
+    assert json.load(open(tmp_path / "pop" / "s0" / "config.json")) == {
+        **json.load(open(tmp_path / "solo" / "config.json")), "run_dir": str(tmp_path / "pop" / "s0")}
+    assert {k for k in out[0]} == {k for k in ref} and out[0]["explor"] is False
+    print("epoch losses, member 0 / solo - 1:", np.asarray(out[0]["loss_history"]) / ref["loss_history"] - 1)
+    print("test error, member 0 / solo - 1:",
+          out[0]["test_reconstruction_error"] / ref["test_reconstruction_error"] - 1)
+    np.testing.assert_allclose(out[0]["loss_history"], ref["loss_history"], rtol=LOSS_RTOL)
+    np.testing.assert_allclose(out[0]["test_reconstruction_error"], ref["test_reconstruction_error"], rtol=LOSS_RTOL)
+    assert not np.allclose(out[1]["loss_history"], ref["loss_history"], rtol=LOSS_RTOL)  # seed 1 is another run
+    # the transfer CLI's representation of a member: its encoder from the member's last checkpoint
+    loaded = rae.load_encoder(str(tmp_path / "pop" / "s1"), representations.make_task_env("pendulum"))
+    assert loaded["epoch"] == epochs and loaded["explor"] is False
