@@ -21,11 +21,14 @@
   to the original's (``shared/spec/reference/fpv_start_*.png``);
 - episodes (spec 1.4, 1.7): ``srl`` mode starts at the fixed (5.25, 3.75), ``task`` mode draws a new goal from the
   three zones of ``GOAL_ZONES`` (zone uniform, then x, then y uniform) and a start from the same zones, redrawn
-  until >= 3 * TARGET_RADIUS = 0.6 m from the goal; the heading at reset is U[0, 2 pi) in both modes. ``done`` is
-  ``steps >= horizon`` (500 in srl; XSRL staggers 500..531, see ``envs_bullet.vector``; 100 in task); there is no
-  other termination;
+  until >= 3 * TARGET_RADIUS = 0.6 m from the goal; the heading at reset is U[0, 2 pi) in both modes. As the
+  original's, the constructor already resets once (spec 1.4): the first episode a user sees is the env RNG's second
+  draw (with ``seed=2`` its heading is ``RandomState(2).uniform(0, 2 pi, 2)[1]``). ``done`` is ``steps >= horizon``
+  (500 in srl; XSRL staggers 500..531, see ``envs_bullet.vector``; 100 in task); there is no other termination;
 - reward: task mode is the GoalWrapper reward the RL code trains on, ``-(|p - goal| > 0.2)`` in {-1, 0}, with
-  ``info['is_success'] = reward + 1`` (spec 1.7: no wall penalty, no goal bonus); srl mode 0;
+  ``info['is_success'] = reward + 1`` (spec 1.7: no wall penalty, no goal bonus); srl mode is the env's own
+  ``-int(has_bumped)``: -1 on a bump (a reverted move), 0 otherwise (spec 1.4; no target exists in srl mode);
+- ``state_at(x, y, heading)``: the observation at a chosen pose, with no RNG drawn (parity checks);
 - distractor (spec 1.6): with ``distractor=True`` wall_bottomRight gets a random colour ``randint(0, 255, 3) / 255``
   (values 0..254, alpha 1) at the start of every ``step``; reset does not re-colour it;
 - ``info['end_reached']``: the original's ``endDetector`` (spec 1.8), ``x > 5.23 and y < 1.04987811``.
@@ -219,6 +222,16 @@ def _check_xy(value, what: str) -> np.ndarray:
     return xy
 
 
+def _check_heading(value) -> float:
+    try:
+        heading = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"heading must be a number (radians); got {value!r}") from None
+    if not math.isfinite(heading):
+        raise ValueError(f"heading must be finite; got {value!r}")
+    return heading
+
+
 # ----------------------------------------------------------------------------------------------------------- env
 class MazeEnv:
     """The original TurtleBot maze on PyBullet (numpy in and out). See the module docstring.
@@ -268,6 +281,7 @@ class MazeEnv:
         self._obs = None
         self.distractor_rgb: np.ndarray | None = None  # the distractor wall's last colour (0..255), None = yellow
         self._proj = self._p.computeProjectionMatrixFOV(FPV_FOV, 1.0, CAMERA_NEAR, CAMERA_FAR)
+        self.reset()  # the original's constructor resets once (spec 1.4): the user's first reset is the 2nd draw
 
     # ------------------------------------------------------------------------------------------------------ set-up
     def _build(self) -> None:
@@ -391,12 +405,7 @@ class MazeEnv:
                 raise ValueError(f"start position {tuple(pos.tolist())} fails the bump test; it must lie in "
                                  f"{FREE_REGION_TEXT}")
         if heading is not None:
-            try:
-                heading = float(heading)
-            except (TypeError, ValueError):
-                raise ValueError(f"heading must be a number (radians); got {heading!r}") from None
-            if not math.isfinite(heading):
-                raise ValueError(f"heading must be finite; got {heading!r}")
+            heading = _check_heading(heading)
         if goal is not None:
             if self.mode != "task":
                 raise ValueError("goal is a task-mode option; this env has mode 'srl'")
@@ -419,6 +428,12 @@ class MazeEnv:
         self._steps = 0
         self._obs = self._make_obs()
         return self._obs
+
+    def state_at(self, x, y, heading, goal=None) -> dict[str, np.ndarray]:
+        """Step 0 of an episode with the robot at (x, y) facing ``heading`` (radians), and its observation: ``reset``
+        with everything given, so no RNG is drawn; ``goal`` (task mode) defaults to the current goal."""
+        goal = self.goal if goal is None and self.mode == "task" else goal
+        return self.reset(pos=(x, y), heading=_check_heading(heading), goal=goal)
 
     def get_state(self) -> dict:
         """Everything that decides the future of this env (pose, counters, goal, both RNGs, the distractor's
@@ -462,8 +477,6 @@ class MazeEnv:
     def step(self, action, distractor_rgb=None) -> tuple[dict[str, np.ndarray], float, bool, dict]:
         """One step of spec 1.1 (see the module docstring); ``distractor_rgb`` (three ints in [0, 255]) replaces
         the distractor's random colour for this step (distractor envs only; the colour RNG is then not drawn)."""
-        if self._obs is None:
-            raise RuntimeError("call reset() before step()")
         if distractor_rgb is not None and not self.distractor:
             raise ValueError("distractor_rgb given but this env has distractor=False (use set_distractor_color)")
         if self.distractor:  # spec 1.6: at the start of every step, before the action check
@@ -481,8 +494,9 @@ class MazeEnv:
         self._obs = obs = self._make_obs()
         info = {"bumped": bool(bumped), "end_reached": end_reached(self._pos[0], self._pos[1]),
                 "steps": self._steps}
-        reward = 0.0
         if self.mode == "task":
             reward = -float(np.linalg.norm(self._pos[:2] - self.goal) > TARGET_RADIUS)  # GoalWrapper (spec 1.7)
             info["is_success"] = reward + 1.0
+        else:
+            reward = -float(bumped)  # the env's own reward with no target: -int(has_bumped) (spec 1.4)
         return obs, reward, self._steps >= self.horizon, info

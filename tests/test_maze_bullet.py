@@ -129,12 +129,13 @@ def test_heading_rule(fast):
 
 def test_bump_reverts_position_keeps_heading(fast):
     fast.reset(heading=0.0)
-    obs, _, _, info = fast.step([0.0, 1.0])  # y 3.75 -> 4.003125 (free up to 4.05)
-    assert not info["bumped"] and fast.position[1] == 3.75 + PM
+    obs, r, _, info = fast.step([0.0, 1.0])  # y 3.75 -> 4.003125 (free up to 4.05)
+    assert not info["bumped"] and fast.position[1] == 3.75 + PM and r == 0.0
     before = fast.position
     assert fast.bump([-0.3, 1.0]) and fast.position.tolist() == before.tolist()  # bump() moves nothing
-    obs, _, _, info = fast.step([-0.3, 1.0])
+    obs, r, _, info = fast.step([-0.3, 1.0])
     assert info["bumped"] and fast.position.tolist() == before.tolist()
+    assert r == -1.0  # srl mode: the env's own -int(has_bumped) (spec 1.4)
     assert fast.theta == math.atan2(1.0, -0.3)
     assert np.isclose(obs["ground_truth"][2], math.atan2(1.0, -0.3))
     assert not fast.bump([-1.0, -0.1])
@@ -237,11 +238,45 @@ def test_distractor_rng_is_separate_and_reproducible():
 
 def test_heading_random_at_reset():
     e = MazeEnv(seed=7, render=False)
-    want = np.random.RandomState(7).uniform(0, 2 * np.pi, 4)
+    want = np.random.RandomState(7).uniform(0, 2 * np.pi, 5)[1:]  # the constructor's reset took the first draw
     got = [e.reset()["ground_truth"] for _ in range(4)]
     e.close()
     assert np.allclose([g[2] for g in got], want, atol=1e-6)
     assert all(np.allclose(g[:2], maze.START_XY) for g in got)  # srl: the fixed start
+
+
+@pytest.mark.parametrize("seed", [2, 11])
+def test_first_reset_heading_is_the_seed_streams_second_draw(seed):
+    """spec 1.4: the original's constructor resets once, so the first heading a user observes is the second draw
+    of ``RandomState(seed).uniform(0, 2 pi)`` (seed 2: 0.1629 rad, not 2.739)."""
+    first, second = np.random.RandomState(seed).uniform(0, 2 * np.pi, 2)
+    e = MazeEnv(seed=seed, render=False)
+    assert e.theta == first and e.steps == 0  # the constructor's own reset
+    obs = e.reset()
+    e.close()
+    assert e.theta == second and np.isclose(obs["ground_truth"][2], second, atol=1e-6)
+
+
+def test_state_at_sets_the_pose_without_drawing(env):
+    rng_before = env.get_state()["rng"]
+    obs = env.state_at(5.25, 3.75, 0.0)
+    assert env.get_state()["rng"] == rng_before  # no RNG draw
+    assert np.allclose(obs["ground_truth"], [5.25, 3.75, 0.0]) and obs["time"][0] == 0 and env.steps == 0
+    np.testing.assert_array_equal(obs["pixels"], env.reset(heading=0.0)["pixels"])
+    obs = env.state_at(0.75, 2.0, -math.pi / 2)
+    assert np.allclose(obs["ground_truth"], [0.75, 2.0, 1.5 * math.pi]) and env.position.tolist() == [0.75, 2.0]
+    with pytest.raises(ValueError, match=r"fails the bump test.*U-shaped free region"):
+        env.state_at(3.0, 2.25, 0.0)
+    with pytest.raises(ValueError, match="heading must be a number"):
+        env.state_at(5.25, 3.75, None)
+    with pytest.raises(ValueError, match="goal is a task-mode option"):
+        env.state_at(5.25, 3.75, 0.0, goal=(1.0, 1.0))
+    e = MazeEnv(mode="task", seed=3, render=False)
+    g = e.goal.copy()
+    obs = e.state_at(3.0, 3.75, 1.0)
+    assert np.allclose(obs["goal"], g) and e.position.tolist() == [3.0, 3.75]
+    assert np.allclose(e.state_at(3.0, 3.75, 1.0, goal=(1.0, 0.75))["goal"], [1.0, 0.75])
+    e.close()
 
 
 # ---------------------------------------------------------------------------------------------------- task mode
@@ -276,7 +311,10 @@ def test_task_reward_and_horizon():
     e = MazeEnv(mode="srl", seed=2, render=False)
     assert e.horizon == 500
     e.reset()
-    assert e.step([1.0, 0.0])[1] == 0.0
+    _, r, _, info = e.step([1.0, 0.0])  # x 5.503 < 5.55: free
+    assert r == 0.0 and not info["bumped"]
+    _, r, _, info = e.step([1.0, 0.0])  # x 5.756 > 5.55: bumped, reverted
+    assert r == -1.0 and info["bumped"]  # spec 1.4: -1 on a bump in the reward-free runs
     e.close()
 
 
@@ -340,7 +378,7 @@ def test_vecmaze_auto_reset_last_obs_and_seeds():
         obs = v.reset()
         assert obs["ground_truth"].shape == (3, 3) and obs["pixels"].shape == (3, 3, 64, 64)
         for i in range(3):  # agent i seeded seed + i + 1
-            want = np.random.RandomState(10 + i + 1).uniform(0, 2 * np.pi)
+            want = np.random.RandomState(10 + i + 1).uniform(0, 2 * np.pi, 2)[1]  # 2nd draw (spec 1.4)
             assert np.isclose(obs["ground_truth"][i, 2], want)
         a = np.tile(np.array([[-1.0, 0.0]], np.float32), (3, 1))
         for t in range(4):
@@ -387,9 +425,9 @@ def test_vecmaze_workers_match_in_process():
 
 
 def test_ground_truth_yaw_is_pybullets(fast):
-    fast.reset(heading=2.0)
+    obs = fast.reset(heading=2.0)
     orn = fast.client.getBasePositionAndOrientation(fast.robot_id)[1]
-    assert np.isclose(fast._read_pose()[2], p.getEulerFromQuaternion(orn)[2] % (2 * np.pi))
+    assert np.isclose(obs["ground_truth"][2], p.getEulerFromQuaternion(orn)[2] % (2 * np.pi))
 
 
 def test_env_state_round_trip_continues_identically():
