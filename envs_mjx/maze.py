@@ -9,10 +9,12 @@ the robot along the heading at z = 0.13 and looks 2.26 degrees down (spec 1.3); 
 Same contract as pendulum and cheetah (``envs_mjx.base.PixelEnv``): ``reset(key)``, ``step(state, action)`` with
 automatic reset, ``obs = {pixels: uint8[3, 64, 64], ground_truth: [x, y, theta mod 2 pi], time, goal (task)}``,
 ``info['last_obs']``, staggered horizons through ``VecEnv``. One decision = one move (the maze has no action
-repeat and no frame stack). Extra info: ``bumped`` (the move was reverted), ``end_reached`` (spec 1.8), and
-``score`` = success (within 0.2 m of the goal at some step, task mode). :meth:`Maze.bump` tests actions without
-moving, for the rejection sampling of XSRL (spec 3.1); ``Maze.offers`` declares it with the exploration map, the
-score, the expert test trajectory and the random starts of RAE-explor.
+repeat and no frame stack). Reward: task mode the GoalWrapper's ``-(|p - goal| > 0.2)`` (spec 1.7), srl mode the
+env's own ``-int(has_bumped)``, -1 on a reverted move (spec 1.4), as the PyBullet twin. ``state_at(x, y, heading)``
+builds a fresh state at a chosen pose with its observation. Extra info: ``bumped`` (the move was reverted),
+``end_reached`` (spec 1.8), and ``score`` = success (within 0.2 m of the goal at some step, task mode).
+:meth:`Maze.bump` tests actions without moving, for the rejection sampling of XSRL (spec 3.1); ``Maze.offers``
+declares it with the exploration map, the score, the expert test trajectory and the random starts of RAE-explor.
 """
 
 from __future__ import annotations
@@ -230,6 +232,25 @@ class Maze(PixelEnv):
             obs["goal"] = ps.goal
         return obs
 
+    def state_at(self, x, y, heading, goal=None, wall_rgb=None, key: jax.Array | None = None,
+                 horizon=None) -> State:
+        """A fresh episode's state with the robot at (x, y) facing ``heading`` (radians), and its observation.
+        ``goal``: the task-mode goal (default (0, 0)); ``wall_rgb``: the distractor wall's colour in [0, 1] (default
+        its own); ``key``: the state's PRNG key for later auto-resets (default ``PRNGKey(0)``); ``horizon``: the
+        episode's time limit (default the mode's)."""
+        ps = MazeState(pos=jnp.stack([jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)]),
+                       theta=jnp.asarray(heading, jnp.float32),
+                       goal=jnp.zeros(2, jnp.float32) if goal is None else jnp.asarray(goal, jnp.float32),
+                       wall_rgb=jnp.asarray(self._wall_rgb0 if wall_rgb is None else wall_rgb, jnp.float32))
+        key = jax.random.PRNGKey(0) if key is None else key
+        horizon = jnp.int32(self.config.horizon if horizon is None else horizon)
+        return self.state_from(ps, key, horizon, jnp.int32(0))
+
+    @property
+    def wall_rgb0(self) -> np.ndarray:
+        """float32[3]: the distractor wall's own colour in [0, 1] (before any re-colouring)."""
+        return self._wall_rgb0.copy()
+
     def state_from(self, ps: MazeState, key: jax.Array, horizon: jax.Array, nan_resets: jax.Array) -> State:
         """A fresh episode state at ``ps`` (e.g. a chosen position and heading, for parity checks)."""
         obs = self.maze_obs(ps, self.render(ps), jnp.int32(0))
@@ -275,8 +296,8 @@ class Maze(PixelEnv):
             near = jnp.linalg.norm(pos - ps.goal) <= TARGET_RADIUS
             reward = -(~near).astype(jnp.float32)
             score = jnp.maximum(state.info["score"], near.astype(jnp.float32))
-        else:
-            reward = jnp.zeros((), jnp.float32)
+        else:  # spec 1.4: the env's own reward with no target, -int(has_bumped)
+            reward = -bumped.astype(jnp.float32)
             score = state.info["score"]
         info = dict(state.info)
         info.update(rng=key, steps=steps, score=score, episode_return=state.info["episode_return"] + reward,

@@ -8,7 +8,8 @@ writes ``maze.json`` (``maze_distractor.json`` with ``--distractor``) and ``maze
 
 Both are driven from the same start (the PyBullet env's seeded reset: fixed position, random heading) with the same
 uniformly random actions (bumps included: nothing is resampled) and, with ``--distractor``, the same wall colours.
-Per step: position error (m) and heading error (rad) against PyBullet's float64 state, bump agreement, PSNR of the
+Per step: position error (m) and heading error (rad) against PyBullet's float64 state, bump and reward agreement
+(srl mode: -1 on a bump in both), PSNR of the
 64x64 observation, IoU of the wall mask at 96x96 (our geom-id image against PyBullet's segmentation mask).
 The kinematic rule is the same in both, so positions agree to float32 precision; bump disagreements can only come
 from a centre within float32 rounding of a wall limit (reported, never seen so far).
@@ -28,7 +29,6 @@ import numpy as np
 
 import envs_mjx
 from envs_bullet.maze import MazeEnv
-from envs_mjx import maze as mz
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -53,10 +53,9 @@ def run(episodes: int, steps: int, distractor: bool, seed: int, zero_every: int 
         return new, jnp.isin(seg, wall_ids)
 
     @jax.jit
-    def jstart(pos, theta, rgb):
-        ps = mz.MazeState(pos=pos, theta=theta, goal=jnp.zeros(2), wall_rgb=rgb)
-        st = jenv.state_from(ps, jax.random.PRNGKey(0), jnp.int32(10**6), jnp.int32(0))
-        _, seg = jenv.render_full(ps)
+    def jstart(x, y, theta, rgb):
+        st = jenv.state_at(x, y, theta, wall_rgb=rgb, horizon=10**6)
+        _, seg = jenv.render_full(st.pipeline_state)
         return st, jnp.isin(seg, wall_ids)
 
     rows, frames = [], []
@@ -64,9 +63,10 @@ def run(episodes: int, steps: int, distractor: bool, seed: int, zero_every: int 
         benv = MazeEnv(mode="srl", seed=seed + ep + 1, distractor=distractor, horizon=10**6)
         rng = np.random.RandomState(1000 + seed + ep)
         bobs = benv.reset()
-        rgb0 = np.asarray(jenv._wall_rgb0, np.float32)
-        jst, jmask = jstart(jnp.asarray(benv.position, jnp.float32), jnp.float32(benv.theta), jnp.asarray(rgb0))
-        pos_err, head_err, bump_agree, bumps, psnrs, ious = [], [], [], 0, [], []
+        rgb0 = jenv.wall_rgb0
+        x, y = benv.position
+        jst, jmask = jstart(jnp.float32(x), jnp.float32(y), jnp.float32(benv.theta), jnp.asarray(rgb0))
+        pos_err, head_err, bump_agree, reward_agree, bumps, psnrs, ious = [], [], [], [], 0, [], []
 
         def compare(t, bobs, jst, jmask, b_bumped=None, j_bumped=None):
             _, bseg = benv.render_full()
@@ -89,19 +89,21 @@ def run(episodes: int, steps: int, distractor: bool, seed: int, zero_every: int 
             if zero_every and t % zero_every == 0:
                 a = np.zeros(2, np.float32)  # heading must stay
             c = rng.randint(0, 255, 3) if distractor else None
-            bobs, _, _, binfo = benv.step(a, distractor_rgb=c)
+            bobs, brew, _, binfo = benv.step(a, distractor_rgb=c)
             rgb = (np.asarray(c, np.float32) / 255.0) if distractor else rgb0
             jst, jmask = jstep(jst, jnp.asarray(a), jnp.asarray(rgb))
             bumps += int(binfo["bumped"])
+            reward_agree.append(float(brew) == float(jst.reward))
             compare(t, bobs, jst, jmask, binfo["bumped"], float(jst.info["bumped"]) > 0)
         benv.close()
         rows.append({"episode": ep, "steps": steps, "max_position_error_m": max(pos_err),
                      "max_heading_error_rad": max(head_err), "bump_agreement": float(np.mean(bump_agree)),
-                     "bumps": bumps, "psnr_mean_db": float(np.mean(psnrs)), "psnr_min_db": float(np.min(psnrs)),
+                     "reward_agreement": float(np.mean(reward_agree)), "bumps": bumps,
+                     "psnr_mean_db": float(np.mean(psnrs)), "psnr_min_db": float(np.min(psnrs)),
                      "wall_iou_mean": float(np.mean(ious)), "wall_iou_min": float(np.min(ious))})
     summary = {k: (max if k.startswith("max") or k == "bumps" else min)(r[k] for r in rows)
-               for k in ("max_position_error_m", "max_heading_error_rad", "bump_agreement", "psnr_min_db",
-                         "wall_iou_min")}
+               for k in ("max_position_error_m", "max_heading_error_rad", "bump_agreement", "reward_agreement",
+                         "psnr_min_db", "wall_iou_min")}
     summary["bumps"] = sum(r["bumps"] for r in rows)
     summary["psnr_mean_db"] = float(np.mean([r["psnr_mean_db"] for r in rows]))
     summary["wall_iou_mean"] = float(np.mean([r["wall_iou_mean"] for r in rows]))

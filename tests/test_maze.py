@@ -25,18 +25,12 @@ def env():
     return envs_mjx.make("maze")
 
 
-def _state(env, x, y, theta, rgb=None):
-    ps = mz.MazeState(pos=jnp.array([x, y], jnp.float32), theta=jnp.float32(theta), goal=jnp.zeros(2),
-                      wall_rgb=jnp.asarray(env._wall_rgb0 if rgb is None else rgb, jnp.float32))
-    return env.state_from(ps, jax.random.PRNGKey(0), jnp.int32(env.config.horizon), jnp.int32(0))
-
-
 @pytest.mark.parametrize("name", sorted(HEADINGS))
 def test_first_person_frames_match_the_original(env, name):
     import imageio.v3 as iio
 
     ref = iio.imread(REFERENCE / f"fpv_start_{name}.png")[::4, ::4, :3].astype(np.float64)  # 64x64 shown 4x
-    img = np.asarray(jax.jit(env.render)(_state(env, 5.25, 3.75, HEADINGS[name]).pipeline_state))
+    img = np.asarray(jax.jit(env.render)(env.state_at(5.25, 3.75, HEADINGS[name]).pipeline_state))
     img = img.transpose(1, 2, 0).astype(np.float64)
     mse = np.mean((img - ref) ** 2)
     psnr = 10 * np.log10(255**2 / max(mse, 1e-12))
@@ -45,7 +39,7 @@ def test_first_person_frames_match_the_original(env, name):
 
 def test_kinematics_heading_and_bumps(env):
     step = jax.jit(env.step_once)
-    s = _state(env, 5.25, 3.75, 1.0)
+    s = env.state_at(5.25, 3.75, 1.0)
     s = step(s, jnp.array([-1.0, 0.0]))  # west, free
     np.testing.assert_allclose(s.obs["ground_truth"][:2], [5.25 - mz.POS_MULTIPLIER, 3.75], atol=1e-6)
     assert float(s.obs["ground_truth"][2]) == pytest.approx(math.pi, abs=1e-6)
@@ -61,6 +55,26 @@ def test_kinematics_heading_and_bumps(env):
     np.testing.assert_allclose(s.obs["ground_truth"][:2], before, atol=0)  # reverted ...
     assert float(s.obs["ground_truth"][2]) == pytest.approx(math.pi / 2, abs=1e-6)  # ... heading changed anyway
     assert float(s.info["bumped"]) == 1
+    assert float(s.reward) == -1.0  # srl mode: -1 on a bump (spec 1.4), as the PyBullet twin
+
+
+def test_state_at_builds_the_state_and_its_observation(env):
+    s = jax.jit(env.state_at)(0.75, 2.0, -math.pi / 2)
+    np.testing.assert_allclose(s.obs["ground_truth"], [0.75, 2.0, 1.5 * math.pi], atol=1e-6)
+    assert int(s.info["steps"]) == 0 and int(s.info["horizon"]) == env.config.horizon and float(s.obs["time"][0]) == 0
+    np.testing.assert_array_equal(s.obs["pixels"], jax.jit(env.render)(s.pipeline_state))
+    np.testing.assert_array_equal(s.pipeline_state.wall_rgb, env.wall_rgb0)
+    np.testing.assert_array_equal(s.info["last_obs"]["pixels"], s.obs["pixels"])
+    # the state a reset draws, rebuilt from its pose, is that state
+    r = jax.jit(env.reset)(jax.random.PRNGKey(5))
+    x, y, th = (float(v) for v in r.obs["ground_truth"])
+    np.testing.assert_array_equal(env.state_at(x, y, th).obs["pixels"], r.obs["pixels"])
+    # the options: goal (task mode), distractor colour, horizon
+    task = envs_mjx.make("maze", mode="task")
+    t = task.state_at(3.0, 3.75, 0.0, goal=(1.0, 0.75), wall_rgb=(1.0, 0.0, 0.0), horizon=7)
+    np.testing.assert_array_equal(t.obs["goal"], np.float32([1.0, 0.75]))
+    np.testing.assert_array_equal(t.pipeline_state.wall_rgb, np.float32([1.0, 0.0, 0.0]))
+    assert int(t.info["horizon"]) == 7
 
 
 def test_bump_test_geometry():
@@ -77,10 +91,10 @@ def test_bump_test_geometry():
 
 def test_distractor_recolours_only_its_wall():
     env = envs_mjx.make("maze", distractor=True)
-    s = _state(env, 5.25, 3.75, 0.0)  # facing the distractor wall (spec 1.6)
+    s = env.state_at(5.25, 3.75, 0.0)  # facing the distractor wall (spec 1.6)
     s1 = jax.jit(env.step_once)(s, jnp.array([0.0, 0.0]))
     rgb = np.asarray(s1.pipeline_state.wall_rgb)
-    assert not np.allclose(rgb, env._wall_rgb0) and np.all(rgb * 255 <= 254.5)
+    assert not np.allclose(rgb, env.wall_rgb0) and np.all(rgb * 255 <= 254.5)
     full0, seg0 = jax.jit(env.render_full)(s.pipeline_state)
     full1, seg1 = jax.jit(env.render_full)(s1.pipeline_state)
     np.testing.assert_array_equal(seg0, seg1)
@@ -91,8 +105,8 @@ def test_distractor_recolours_only_its_wall():
     r = jax.jit(lambda st: env.reset_done(st))(s1)
     np.testing.assert_array_equal(r.pipeline_state.wall_rgb, rgb)
     plain = envs_mjx.make("maze")
-    s2 = jax.jit(plain.step_once)(_state(plain, 5.25, 3.75, 0.0), jnp.array([0.0, 0.0]))
-    np.testing.assert_array_equal(s2.pipeline_state.wall_rgb, plain._wall_rgb0)
+    s2 = jax.jit(plain.step_once)(plain.state_at(5.25, 3.75, 0.0), jnp.array([0.0, 0.0]))
+    np.testing.assert_array_equal(s2.pipeline_state.wall_rgb, plain.wall_rgb0)
 
 
 def test_task_mode_goal_reward_and_success():
@@ -109,7 +123,7 @@ def test_task_mode_goal_reward_and_success():
     # one step towards the goal from 0.1 m away: reward 0 and success; far away: -1
     s = jax.tree.map(lambda x: x[0], states)
     g = s.pipeline_state.goal
-    near = s.replace(pipeline_state=s.pipeline_state.replace(pos=g + jnp.array([0.1, 0.0])))
+    near = env.state_at(g[0] + 0.1, g[1], 0.0, goal=g)
     out = jax.jit(env.step_once)(near, jnp.array([-0.1, 0.0]))
     assert float(out.reward) == 0.0 and float(out.info["score"]) == 1.0
     out = jax.jit(env.step_once)(s, jnp.array([0.0, 0.0]))

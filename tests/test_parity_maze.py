@@ -19,6 +19,7 @@ def test_maze_twins_agree(distractor):
     assert s["max_position_error_m"] < 1e-5  # same kinematic rule: float32 against float64 only
     assert s["max_heading_error_rad"] < 1e-5
     assert s["bump_agreement"] == 1.0 and s["bumps"] > 0  # random actions do bump, identically
+    assert s["reward_agreement"] == 1.0  # srl mode: -1 on each of those bumps in both twins
     assert s["wall_iou_mean"] >= 0.99 and s["wall_iou_min"] >= 0.95
     assert s["psnr_min_db"] > 35
 
