@@ -18,18 +18,24 @@ Both engines read the same MJCF file (``envs_mjx/assets/NAME.xml``). The script
    (mean abs difference, Pearson correlation), each engine's return (and the cheetah's score, its accumulated
    progress), image agreement (PSNR of the 64x64 observation stacks pooled over the decisions; silhouette IoU at
    96x96 of our renderer's geom-id mask against PyBullet's segmentation mask, after each decision);
-4. separates the causes: ``pairs`` holds ``mjx`` (the shipped env: PyBullet's link damping, hard joint limits and,
-   for the cheetah, hard contacts and the original's readout, ``envs_mjx.physics``), ``mjx_damped`` (only the link
-   damping) and ``mjx_plain`` (plain MuJoCo, the old default: ``link_damping=0, joint_limits='mujoco'``, ...)
-   against ``bullet`` (the original), and ``mjx_plain`` against ``bullet_undamped`` (``link_damping=0``);
+4. separates the causes: ``pairs`` holds ``mjx`` (the shipped env, ``envs_mjx.make(name)``: for the pendulum
+   PyBullet's link damping and hard joint limits, for the cheetah MuJoCo's physics with the original's readout,
+   ``envs_mjx.physics``), ``mjx_damped`` (plain + the link damping only), ``mjx_plain`` (plain MuJoCo, the old
+   default: ``link_damping=0, joint_limits='mujoco'``, ...) and, for the cheetah, ``mjx_bullet`` (the shipped env
+   with all three PyBullet-like physics options: damping, hard limits, hard contacts) against ``bullet`` (the
+   original), and ``mjx_plain`` against ``bullet_undamped`` (``link_damping=0``);
    ``renderer_same_state`` renders MJX's own states in PyBullet too (both renderers on the same state);
-   ``bullet_nondeterminism`` repeats the random and sinusoid sequences without ``deterministicOverlappingPairs``
-   (the original's setting) and reports their spread, the tolerance any contact-rich comparison has anyway;
+   ``bullet_nondeterminism`` repeats the sequences (random, sinusoid; the cheetah's zero too) ``--repeats`` times
+   without ``deterministicOverlappingPairs`` (the original's setting) and reports their spread, the tolerance any
+   contact-rich comparison has anyway; with >= 3 repeats, ``bullet_envelope`` says how often each MJX variant lies
+   inside that ensemble's envelope against how often one PyBullet run lies inside the others'
+   (``parity_ensemble.envelope``), ``bullet_ensemble_returns`` the returns against the ensemble's range, and
+   ``rest_height`` (cheetah) the zero-action torso height of each variant against PyBullet's;
 5. writes the JSON, the figure (side-by-side frames, trajectories of a few joints, state errors over time) and
    prints the README tables (``markdown``).
 
-Runs on CPU in about 2 (pendulum) to 4 (cheetah) minutes on 2 shared cores, most of it compiling the three MJX
-variants.
+Runs on CPU in about 2 (pendulum) to 4 (cheetah, ``--repeats 24``: 6) minutes on 2 shared cores, most of it
+compiling the MJX variants.
 """
 
 from __future__ import annotations
@@ -58,19 +64,25 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs_mjx  # noqa: E402
+import parity_ensemble  # noqa: E402  (scripts/, beside this file)
 from envs_bullet import model_parity, torque  # noqa: E402
+from envs_mjx.cheetah import ALIVE_Z  # noqa: E402
 from envs_mjx.cheetah import gait as cheetah_gait  # noqa: E402
 from envs_mjx.pendulum import swingup_controller  # noqa: E402
 
 pendulum_swingup = swingup_controller(envs_mjx.make("pendulum").mj_model)  # the test set's controller
 
 VARIANTS = {
-    "mjx": "the shipped MJX env (envs_mjx.make(name)): PyBullet's link damping, hard limits (and contacts, readout)",
+    "mjx": "the shipped MJX env (envs_mjx.make(name)): pendulum with PyBullet's link damping and hard limits, "
+           "cheetah with MuJoCo's physics and the original's readout (stale link poses, late progress)",
     "mjx_damped": "MJX with PyBullet's link damping only (the model file's soft limits and contacts)",
     "mjx_plain": "plain MuJoCo (the old default): no link damping, the file's soft limits and contacts",
+    "mjx_bullet": "the shipped cheetah with all PyBullet-like physics options: link damping 0.04, hard joint limits, "
+                  "hard contacts",
 }
 PLAIN = {"link_damping": 0.0, "joint_limits": "mujoco"}
 CHEETAH_PLAIN = {"contacts": "mujoco", "stale_link_poses": False, "late_progress": False}
+CHEETAH_BULLET = {"link_damping": 0.04, "joint_limits": "bullet", "contacts": "bullet"}
 HORIZONS = (1, 10, 50, 250)
 FIG_TIMES = (0, 10, 50, 100, 250)
 RANDOM_SEED = 0
@@ -212,10 +224,10 @@ def renderer_only(name: str, run: dict, every: int = 10) -> dict:
 
 
 def nondeterminism(name: str, actions: np.ndarray, reference: dict, repeats: int,
-                   horizons=HORIZONS) -> tuple[dict, dict]:
+                   horizons=HORIZONS) -> tuple[dict, list[dict]]:
     """The original's set-up (no deterministicOverlappingPairs) repeated, each in a fresh client, against the
     deterministic run ``reference``: the spread the original itself has (spec 13). Also checks that the
-    deterministic set-up repeats exactly. Returns the report and the first repeat."""
+    deterministic set-up repeats exactly. Returns the report and the repeats."""
     runs = []
     for _ in range(repeats):
         env = torque.TorqueBulletEnv(name, render=False, deterministic=False)
@@ -234,7 +246,7 @@ def nondeterminism(name: str, actions: np.ndarray, reference: dict, repeats: int
         out[str(h)] = {"qpos_rmse_vs_deterministic_max": max(rm), "return_deterministic": float(
             reference["reward"][:h].sum()), "return_nondeterministic_min": min(ret),
             "return_nondeterministic_max": max(ret)}
-    return out, runs[0]
+    return out, runs
 
 
 # ----------------------------------------------------------------------------------------------------- sequences
@@ -278,7 +290,8 @@ def figure(name: str, path: str, seq: str, runs: dict) -> None:
             if row == 0:
                 ax.set_title(f"decision {t}", fontsize=9)
     tt = np.arange(len(a["qpos"])) * torque.PHYSICS_DT * 4
-    styles = (("mjx", "-", "MJX"), ("bullet", "--", "PyBullet"), ("mjx_plain", ":", "MJX plain"))
+    styles = [("mjx", "-", "MJX"), ("bullet", "--", "PyBullet"), ("mjx_plain", ":", "MJX plain")]
+    styles += [("mjx_bullet", "-.", "MJX bullet options")] if "mjx_bullet" in r else []
     for k, (label, j) in enumerate(joints):
         ax = fig.add_subplot(bottom[0, k])
         for key, ls, lab in styles:
@@ -292,6 +305,8 @@ def figure(name: str, path: str, seq: str, runs: dict) -> None:
     lines = [(("mjx", "bullet"), "MJX vs PyBullet"), (("mjx_damped", "bullet"), "MJX damping only vs PyBullet"),
              (("mjx_plain", "bullet"), "MJX plain vs PyBullet"),
              (("mjx_plain", "bullet_undamped"), "MJX plain vs PyBullet undamped")]
+    if "mjx_bullet" in r:
+        lines.append((("mjx_bullet", "bullet"), "MJX bullet options vs PyBullet"))
     if "bullet_nondeterministic" in r:
         lines.append((("bullet_nondeterministic", "bullet"), "PyBullet non-det. vs det."))
     for (x, y), lab in lines:
@@ -345,6 +360,8 @@ def main(argv=None) -> dict:
 
     plain = {**PLAIN, **(CHEETAH_PLAIN if name == "cheetah" else {})}
     variants = {"mjx": {}, "mjx_damped": {**plain, "link_damping": torque.BULLET_LINK_DAMPING}, "mjx_plain": plain}
+    if name == "cheetah":
+        variants["mjx_bullet"] = CHEETAH_BULLET
     report["variants"] = {k: {**v, "description": VARIANTS[k]} for k, v in variants.items()}
     runners = {k: MjxRunner(name, **v) for k, v in variants.items()}
     for k, runner in runners.items():  # compile
@@ -389,18 +406,33 @@ def main(argv=None) -> dict:
         lap("renderer_same_state")
         print(f"{name} {seq}: qpos RMSE " + ", ".join(
             f"h={h}: " + "/".join(f"{pairs[f'{k}_vs_bullet'][seq][str(h)]['qpos_rmse']:.1e}" for k in variants)
-            for h in horizons) + " (mjx/damped/plain)", flush=True)
+            for h in horizons) + f" ({'/'.join(variants)})", flush=True)
     report["pairs"] = pairs
     if name == "pendulum":
         report["slider_limit_reached"] = {seq: bool(np.abs(r["bullet"]["qpos"][:, 0]).max() > 0.999)
                                           for seq, r in runs.items()}
     if args.repeats > 0:
         report["bullet_nondeterminism"] = {}
-        for seq in ("random", "sinusoid"):
-            nd, first = nondeterminism(name, seqs[seq], runs[seq]["bullet"], args.repeats, horizons)
+        ensembles = {}
+        for seq in (("zero",) if name == "cheetah" else ()) + ("random", "sinusoid"):
+            nd, ensembles[seq] = nondeterminism(name, seqs[seq], runs[seq]["bullet"], args.repeats, horizons)
             report["bullet_nondeterminism"][seq] = nd
-            runs[seq]["bullet_nondeterministic"] = first
+            runs[seq]["bullet_nondeterministic"] = ensembles[seq][0]
         lap("bullet_nondeterminism")
+        if args.repeats >= 3:
+            report["bullet_envelope"] = {seq: parity_ensemble.envelope(
+                np.stack([e["qpos"] for e in ens]), {k: runs[seq][k]["qpos"] for k in variants}, horizons)
+                for seq, ens in ensembles.items()}
+            report["bullet_ensemble_returns"] = {seq: parity_ensemble.returns(
+                np.stack([e["reward"] for e in ens]), {"bullet_deterministic": runs[seq]["bullet"]["reward"],
+                                                       **{k: runs[seq][k]["reward"] for k in variants}}, horizons)
+                for seq, ens in ensembles.items()}
+    if name == "cheetah":
+        mjm = mj.env.mj_model
+        torso_z0 = float(mjm.body_pos[mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_BODY, "torso")][2])
+        report["rest_height"] = parity_ensemble.rest_height(torso_z0, runs["zero"]["bullet"]["qpos"],
+                                                            {k: runs["zero"][k]["qpos"] for k in variants},
+                                                            ALIVE_Z[0])
     fig_seq = "swingup" if name == "pendulum" else "sinusoid"
     os.makedirs(args.out, exist_ok=True)
     json_path = os.path.join(args.out, f"parity_{name}.json")
@@ -444,7 +476,7 @@ def markdown(report: dict) -> str:
                             f"distinct) | {h} | {m['qpos_rmse_vs_deterministic_max']:.1e} | "
                             f"{m['return_deterministic']:.1f} / {m['return_nondeterministic_min']:.1f} .. "
                             f"{m['return_nondeterministic_max']:.1f} |")
-    return "\n".join(rows)
+    return "\n".join(rows + parity_ensemble.markdown(report))
 
 
 def _pybullet_version() -> str:
