@@ -8,7 +8,9 @@ ablations, with and without the distractor.
 Each (algo, distractor, seed) is one ``xsrl_jax.train`` run on the maze's JAX twin with the original's
 ``--evalExplor`` settings (episodes of 469..500 steps, stop once an agent crosses the end line, spec 1.8) and a
 step budget; a run that never gets there counts as censored at the budget (drawn hollow; the mean then is a lower
-bound). A finished run is not run again (its ``summary.json`` is read), so the script resumes where it was cut.
+bound). The seeds of one (algo, distractor) group train as one population (``xsrl_jax.train seeds=[...]``, one
+vmapped program, each member stopping on its own). A finished run is not run again (its ``summary.json`` is read)
+and a cut one continues from its checkpoint, so the script resumes where it was cut.
 Writes ``figure6.json`` (every run, per-group mean and bootstrap 95 % confidence interval of the mean) and
 ``figure6.png``.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 
@@ -38,41 +41,48 @@ def bootstrap_ci(x: np.ndarray, n: int = 10000, seed: int = 0, level: float = 0.
     return float(lo), float(hi)
 
 
-def run_one(out: str, algo: str, distractor: bool, seed: int, args) -> dict:
-    from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
+def tag_of(algo: str, distractor: bool, seed) -> str:
+    return f"{algo}_{'distractor' if distractor else 'plain'}_s{seed}"
 
-    from xsrl_jax import train
 
-    tag = f"{algo}_{'distractor' if distractor else 'plain'}_s{seed}"
-    run_dir = os.path.join(out, tag)
-    summary_path = os.path.join(run_dir, "summary.json")
-    if os.path.exists(summary_path):
-        with open(summary_path) as f:
-            summary = json.load(f)
-    else:
-        overrides = ["env=maze", f"algo={algo}", f"seed={seed}", f"num_envs={args.num_envs}",
-                     f"run_dir={run_dir}", f"max_steps={args.max_steps}", "stop_at_end=true",
-                     f"+env.options.srl_horizon={500 - 31}", "early_stopping.enabled=false", "video_every=0",
-                     f"visit_every={args.visit_every}", f"recon_every={args.visit_every}", "progress=false",
-                     f"eval_every={args.eval_every}", f"testset_dir={os.path.join(out, 'testsets')}",
-                     "resume=auto"]  # continue a cut run, start one that has no checkpoint yet
-        if distractor:
-            overrides.append("+env.options.distractor=true")
-        if args.epoch_steps:
-            overrides += [f"algo.epoch_steps={args.epoch_steps}", f"algo.min_pi_update={min(512, args.epoch_steps)}",
-                          f"algo.pi_batch_size={max(args.num_envs // 2, min(128, args.num_envs * 4))}"]
-        with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
-            cfg = OmegaConf.to_container(compose("config", overrides=overrides), resolve=True)
+def overrides_of(out: str, algo: str, distractor: bool, seeds: list[int], args) -> list[str]:
+    """The ``xsrl_jax.train`` overrides of one group's seeds: one population (``seeds=[...]``), each member in
+    ``OUT/<algo>_<plain|distractor>_s<seed>``."""
+    ov = ["env=maze", f"algos=[{algo}]", f"seeds=[{','.join(map(str, seeds))}]", f"num_envs={args.num_envs}",
+          f"run_dir={os.path.join(out, tag_of(algo, distractor, '{seed}'))}", f"max_steps={args.max_steps}",
+          "stop_at_end=true", f"+env.options.srl_horizon={500 - 31}", "early_stopping.enabled=false", "video_every=0",
+          f"visit_every={args.visit_every}", f"recon_every={args.visit_every}", "progress=false",
+          f"eval_every={args.eval_every}", f"testset_dir={os.path.join(out, 'testsets')}",
+          "resume=auto"]  # continue a cut member, start one that has no checkpoint yet
+    if distractor:
+        ov.append("+env.options.distractor=true")
+    if args.epoch_steps:
+        ov += [f"algo.epoch_steps={args.epoch_steps}", f"algo.min_pi_update={min(512, args.epoch_steps)}",
+               f"algo.pi_batch_size={max(args.num_envs // 2, min(128, args.num_envs * 4))}"]
+    return ov
+
+
+def run_group(out: str, algo: str, distractor: bool, args) -> list[dict]:
+    """The group's rows; its seeds without a ``summary.json`` train first, as one population process."""
+    todo = [s for s in args.seeds if not os.path.exists(os.path.join(out, tag_of(algo, distractor, s), "summary.json"))]
+    wall = None
+    if todo:
+        cmd = [sys.executable, "-m", "xsrl_jax.train", *overrides_of(out, algo, distractor, todo, args)]
+        print(" ".join(cmd), flush=True)
         t0 = time.perf_counter()
-        summary = train.run(cfg)
-        summary["wall_s"] = time.perf_counter() - t0
-        with open(summary_path, "w") as f:
-            json.dump(summary, f, indent=1)
-    det = summary.get("end_detection")
-    return {"algo": algo, "distractor": distractor, "seed": seed, "run_dir": run_dir,
-            "reached": det is not None, "steps": det["gradients"] if det else int(summary["steps"]),
-            "budget": int(args.max_steps), "wall_s": summary.get("wall_s")}
+        subprocess.run(cmd, check=True)
+        wall = time.perf_counter() - t0
+    rows = []
+    for seed in args.seeds:
+        run_dir = os.path.join(out, tag_of(algo, distractor, seed))
+        with open(os.path.join(run_dir, "summary.json")) as f:
+            summary = json.load(f)
+        det = summary.get("end_detection")
+        rows.append({"algo": algo, "distractor": distractor, "seed": seed, "run_dir": run_dir,
+                     "reached": det is not None, "steps": det["gradients"] if det else int(summary["steps"]),
+                     "budget": int(args.max_steps), "population_wall_s": wall if seed in todo else None,
+                     "population_members": len(todo) if seed in todo else None})
+    return rows
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -146,13 +156,13 @@ def main(argv=None) -> int:
     rows, groups = [], []
     for d in dis:
         for algo in args.algos:
-            for seed in args.seeds:
-                rows.append(run_one(args.out, algo, d, seed, args))
-                print(json.dumps(rows[-1]), flush=True)
-                groups = summarise(rows)  # written after every run: a cut job keeps what it finished
-                with open(os.path.join(args.out, "figure6.json"), "w") as f:
-                    json.dump({"meta": meta, "groups": groups, "runs": rows}, f, indent=1)
-                plot(rows, groups, os.path.join(args.out, "figure6.png"))
+            rows += run_group(args.out, algo, d, args)
+            for r in rows[-len(args.seeds):]:
+                print(json.dumps(r), flush=True)
+            groups = summarise(rows)  # written after every group: a cut job keeps what it finished
+            with open(os.path.join(args.out, "figure6.json"), "w") as f:
+                json.dump({"meta": meta, "groups": groups, "runs": rows}, f, indent=1)
+            plot(rows, groups, os.path.join(args.out, "figure6.png"))
     for g in groups:
         print(f"{LABELS[g['algo']]:12s} distractor={g['distractor']!s:5s} reached {g['reached']}/{g['runs']}  "
               f"steps {g['mean_steps']:9.0f}  CI95 [{g['ci95'][0]:.0f}, {g['ci95'][1]:.0f}]"
