@@ -1,15 +1,18 @@
 """Probe R^2 and test-set prediction error against training steps: XSRL, XSRL-random and RAE, seeds and bands.
 
-    python scripts/figure_probes.py --out docs/figures --envs pendulum maze --seeds 0 1 2 --epochs 6
+    python scripts/figure_probes.py --out docs/figures --envs pendulum maze --seeds 0 1 --epochs 4
 
-Trains every (env, method, seed) in this process at a small scale (``--num-envs`` agents, ``--epoch-steps`` steps per
-epoch, ``--epochs`` epochs; the defaults fit a CPU), or reuses the finished runs under ``--runs``; the trainers log
-the probes of their representation every epoch (``probe/r2`` in ``metrics.jsonl``, see ``xsrl_jax.probes``).
-Plots, per env, the held-out ridge R^2 of the representation on the env's test set (top) and the test-set
-prediction error (bottom: XSRL's next-frame error, RAE's reconstruction error, per-image SSE / n_stack) against
-training steps: the mean over seeds and its 95 % confidence band (Student t over seeds), with the probe of a random
-network and of the untrained phi at step 0 (XSRL's seeds). Writes ``probes_curves.png`` and ``probes_curves.json``
-(every curve and the wall time of each run) into ``--out``.
+Trains every (env, method, seed) at a small scale (``--num-envs`` agents, ``--epoch-steps`` steps per epoch,
+``--epochs`` epochs; the defaults are the quick preset's and fit a CPU) one after another (``--population``: the
+XSRL runs of an env as one ``xsrl_jax.population`` program), or reuses the finished runs under ``--runs``
+(``--train-only``: train and stop, so that several processes can share the runs; ``--reuse-only``: train nothing,
+plot the finished runs). The trainers log the probes of their representation every epoch (``probe/r2`` in
+``metrics.jsonl``, see ``xsrl_jax.probes``). Plots, per env, the held-out ridge R^2 of the representation on the
+env's probe set (top; the maze: the mean R^2 of the position x, y, see ``SHOWN``) and the test-set prediction error
+(bottom: XSRL's next-frame error, RAE's reconstruction error, per-image SSE / n_stack) against training steps: the
+mean over seeds and its 95 % confidence band (Student t over seeds), with the probe of a random network and of the
+untrained phi (XSRL's seeds) as horizontal lines. Writes ``probes_curves.png`` and ``probes_curves.json`` (every
+curve, every probe scalar per epoch, the references and the wall time of each run) into ``--out``.
 """
 
 from __future__ import annotations
@@ -25,6 +28,20 @@ import numpy as np
 METHODS = {"xsrl": "XSRL", "xsrl_random": "XSRL-random", "rae": "RAE"}
 ERROR_KEY = {"xsrl": "test/next_frame_error", "xsrl_random": "test/next_frame_error",
              "rae": "test/reconstruction_error"}
+# the ground-truth components whose mean R^2 the figure shows (others: the overall R^2 of every component): the
+# maze's position (its heading theta mod 2 pi jumps at 0 = 2 pi, no linear read-out of it is expected)
+SHOWN = {"maze": ("x", "y")}
+
+
+def shown_r2(env: str, probe: dict) -> float:
+    """The R^2 the figure shows, from probe scalars (``probe/r2``, ``probe/r2/<component>``)."""
+    names = SHOWN.get(env)
+    return probe["probe/r2"] if names is None else float(np.mean([probe[f"probe/r2/{n}"] for n in names]))
+
+
+def r2_label(env: str) -> str:
+    names = SHOWN.get(env)
+    return "probe R^2" if names is None else f"probe R^2 of {', '.join(names)}"
 
 
 def _compose(module: str, name: str, overrides: list[str]) -> dict:
@@ -49,40 +66,64 @@ def run_config(method: str, env: str, seed: int, args, run_dir: str) -> dict:
         f"algo.pi_batch_size={4 * args.num_envs}", "video_every=0"])
 
 
-def train_one(method: str, cfg: dict) -> float:
-    """Trains (or reuses a run with summary.json or ``max_epochs`` probed epochs); returns its wall time in seconds
-    (None if reused)."""
-    from xsrl_jax import rae, train
+def finished(cfg: dict) -> bool:
+    """A run with summary.json or ``max_epochs`` probed epochs (reused)."""
     from xsrl_jax.logging import read_metrics
 
-    done = os.path.exists(os.path.join(cfg["run_dir"], "summary.json")) or (
+    return os.path.exists(os.path.join(cfg["run_dir"], "summary.json")) or (
         os.path.exists(os.path.join(cfg["run_dir"], "metrics.jsonl"))
         and sum("probe/r2" in m for m in read_metrics(cfg["run_dir"])) >= int(cfg["max_epochs"]))
-    if done:
-        return None
 
-    t0 = time.perf_counter()
-    (rae.run if method == "rae" else train.run)(cfg)
-    return time.perf_counter() - t0
+
+def run_wall(run_dir: str) -> float | None:
+    """A finished run's wall time: from its config.json (written as it starts) to its summary.json."""
+    paths = [os.path.join(run_dir, f) for f in ("config.json", "summary.json")]
+    return os.path.getmtime(paths[1]) - os.path.getmtime(paths[0]) if all(map(os.path.exists, paths)) else None
+
+
+def train_all(jobs: list[tuple[str, dict]], as_population: bool = False) -> dict[str, float]:
+    """Trains the unfinished runs of ``jobs`` ((method, config) of one env) one after another, or with
+    ``as_population`` the XSRL ones (both methods, every seed) as one population (``xsrl_jax.population``, one
+    program per structure; on a CPU it is not faster per run than solo runs). Returns the wall time in seconds of
+    each part trained (none: all reused)."""
+    from xsrl_jax import population, rae, train
+
+    todo = [(m, c) for m, c in jobs if not finished(c)]
+    wall = {}
+    if as_population and any(m != "rae" for m, _ in todo):
+        xs = [c for m, c in todo if m != "rae"]
+        t0 = time.perf_counter()
+        population.run(xs)
+        wall[f"xsrl population ({len(xs)} members)"] = time.perf_counter() - t0
+        todo = [(m, c) for m, c in todo if m == "rae"]
+    for m, c in todo:
+        t0 = time.perf_counter()
+        (rae.run if m == "rae" else train.run)(c)
+        wall[os.path.basename(c["run_dir"])] = time.perf_counter() - t0
+    return wall
 
 
 def references(env: str, args, seeds: list[int], num_envs: int) -> dict:
-    """The probe R^2 of a random network (one per seed) and of XSRL's untrained phi (one per seed)."""
+    """The probe R^2 (:func:`shown_r2`) of a random network (one per seed) and of XSRL's untrained phi (one per
+    seed); under ``<name> probe`` all their probe scalars."""
     import jax
 
-    from xsrl_jax import evaluate, runs, train, xsrl
+    from xsrl_jax import evaluate, probes, runs, train, xsrl
 
     cfg = run_config("xsrl", env, 0, args, "/nonexistent")
     xcfg = runs.algo_config(cfg["algo"], num_envs)
     progs = train.programs(cfg["env"], xcfg)
     spec = xsrl.Spec(progs.venv.config.n_stack, progs.venv.action_size, progs.venv.config.image_size)
     ts = evaluate.load_or_make_probeset(env, args.testsets, dict(cfg["env"].get("options") or {}))
-    rand, untrained = [], []
+    out = {"random network": [], "untrained phi": []}
     for s in seeds:
         key = jax.random.PRNGKey(s)
-        rand.append(evaluate.probe_references(ts, progs.venv, xcfg.state_dim, key=key)["random network"]["r2"])
-        untrained.append(evaluate.probe_xsrl(xcfg, spec, progs.learner(key)[0].phi, ts)["r2"])
-    return {"random network": rand, "untrained phi": untrained}
+        for name, r in (("random network", evaluate.probe_references(ts, progs.venv, xcfg.state_dim,
+                                                                     key=key)["random network"]),
+                        ("untrained phi", evaluate.probe_xsrl(xcfg, spec, progs.learner(key)[0].phi, ts))):
+            out[name].append(shown_r2(env, probes.scalars(r)))
+            out.setdefault(f"{name} probe", []).append(probes.scalars(r))
+    return out
 
 
 def band(ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -119,7 +160,7 @@ def plot(report: dict, path: str) -> None:
         for name, style in (("random network", ":"), ("untrained phi", "--")):
             v = report["references"][env][name]
             axes[0, j].axhline(float(np.mean(v)), color="grey", ls=style, lw=1, label=f"{name} (mean of {len(v)})")
-        axes[0, j].set_title(f"{env}: probe R^2 (ridge, held out)")
+        axes[0, j].set_title(f"{env}: {r2_label(env)} (ridge, held out)")
         axes[1, j].set_title(f"{env}: test-set prediction error")
         axes[1, j].set_xlabel("training steps")
         axes[1, j].set_ylabel("SSE / n_stack")  # XSRL: the next frame; RAE: the same frame
@@ -143,6 +184,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--num-envs", type=int, default=4)
     ap.add_argument("--epoch-steps", type=int, default=256)
     ap.add_argument("--epochs", type=int, default=6)
+    ap.add_argument("--population", action="store_true", help="train the XSRL runs of an env as one population")
+    ap.add_argument("--train-only", action="store_true", help="train (or reuse) the runs, then stop")
+    ap.add_argument("--reuse-only", action="store_true",
+                    help="train nothing: plot the finished runs (the others are left out)")
     args = ap.parse_args(argv)
     from xsrl_jax import compile_cache
     from xsrl_jax.logging import read_metrics
@@ -152,18 +197,29 @@ def main(argv: list[str] | None = None) -> dict:
               "seeds": args.seeds, "runs": [], "references": {}}
     t_all = time.perf_counter()
     for env in args.envs:
-        for method in args.methods:
-            for seed in args.seeds:
-                run_dir = os.path.join(args.runs, f"{env}_{method}_s{seed}")
-                cfg = run_config(method, env, seed, args, run_dir)
-                wall = train_one(method, cfg)
-                rows = [m for m in read_metrics(run_dir) if "probe/r2" in m]
-                curve = [(m["step"], m["probe/r2"], m.get(ERROR_KEY[method])) for m in rows][:args.epochs]
-                report["runs"].append({"env": env, "method": method, "seed": seed, "run_dir": run_dir,
-                                       "wall_s": wall, "curve": curve})
-                print(f"{env} {method} seed {seed}: {len(curve)} epochs, wall {wall and round(wall)} s, "
-                      f"final probe R^2 {curve[-1][1] if curve else None}", flush=True)
-        report["references"][env] = references(env, args, args.seeds, args.num_envs)
+        jobs = [(method, run_config(method, env, seed, args, os.path.join(args.runs, f"{env}_{method}_s{seed}")))
+                for method in args.methods for seed in args.seeds]
+        if args.reuse_only:
+            jobs = [(m, c) for m, c in jobs if finished(c)]
+        else:
+            wall = train_all(jobs, args.population)
+            report.setdefault("train_wall_s", {})[env] = wall
+            print(f"{env}: training wall time {wall or 'none (all reused)'}", flush=True)
+        if args.train_only:
+            continue
+        for method, cfg in jobs:
+            rows = [m for m in read_metrics(cfg["run_dir"]) if "probe/r2" in m]
+            rows = rows[:args.epochs]
+            curve = [(m["step"], shown_r2(env, m), m.get(ERROR_KEY[method])) for m in rows]
+            report["runs"].append({"env": env, "method": method, "seed": cfg["seed"], "run_dir": cfg["run_dir"],
+                                   "wall_s": run_wall(cfg["run_dir"]), "curve": curve,
+                                   "probes": [{k: v for k, v in m.items() if k.startswith("probe/")} for m in rows]})
+            print(f"{env} {method} seed {cfg['seed']}: {len(curve)} epochs, "
+                  f"final probe R^2 {curve[-1][1] if curve else None}", flush=True)
+        if not args.train_only:
+            report["references"][env] = references(env, args, args.seeds, args.num_envs)
+    if args.train_only:
+        return report
     report["wall_s"] = time.perf_counter() - t_all
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "probes_curves.json"), "w") as f:
