@@ -232,3 +232,37 @@ def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
     ps = evaluate.load_or_make_probeset("pendulum", TESTSETS)
     untrained = evaluate.probe_xsrl(xcfg, spec, progs.learner(jax.random.PRNGKey(int(cfg["seed"])))[0].phi, ps)
     assert curve[-1] > untrained["r2"] + MARGIN_UNTRAINED, (curve, untrained["r2"])
+
+
+
+def _clock(n_states: int, rollouts: int, seed: int) -> np.ndarray:
+    """A representation that knows only the decision index t of each state: 20 random Fourier features of t."""
+    rng = np.random.default_rng(seed)
+    t = np.tile(np.arange(n_states, dtype=np.float64), rollouts)[:, None]
+    w, ph = rng.uniform(0.5, 20, 10) / n_states, rng.uniform(0, 2 * np.pi, 10)
+    return np.c_[np.sin(t * w + ph), np.cos(t * w + ph)]
+
+
+@pytest.mark.slow  # the pendulum probe set: 6 test sets to make, unless the learning test made them
+def test_the_maze_probe_set_cannot_tell_position_from_time():
+    """Why the maze has no position learning test: its probe set is the one expert path through the U (the test
+    trajectory; the script always starts at the fixed start), so position is a smooth function of time there and a
+    representation that knows only the decision index predicts the held-out position (x, y) almost perfectly. A
+    recurrent state that merely drifts with time does as well: XSRL's untrained phi (seeds 0, 1, 2) has position
+    R^2 0.92, 0.87, 0.81, above what the quick preset's 4 epochs leave (seed 0: 0.45 0.59 0.58 0.49 after epochs
+    1..4) and above a random network on the frames (0.52, 0.45, 0.66). On the pendulum's probe set (6 rollouts from
+    random starts, split by rollout) the same clock knows nothing. A maze position test needs rollouts from several
+    starts (held out by rollout)."""
+    from xsrl_jax import evaluate
+
+    maze = evaluate.load_or_make_probeset("maze", TESTSETS)
+    assert maze["measures"].shape[0] == 1  # one trajectory: the probe splits it into blocks
+    G = maze["measures"][0].astype(np.float64)
+    for seed in range(3):
+        r = probes.probe(_clock(len(G), 1, seed), G, evaluate.measure_names(maze))
+        assert min(r["components"]["x"]["r2"], r["components"]["y"]["r2"]) > 0.99, r["components"]
+    pend = evaluate.load_or_make_probeset("pendulum", TESTSETS)
+    R, n = pend["measures"].shape[:2]
+    r = probes.probe(_clock(n, R, 0), pend["measures"].reshape(R * n, -1), evaluate.measure_names(pend),
+                     rollout=np.repeat(np.arange(R), n))
+    assert r["r2"] < 0.05, r["components"]
