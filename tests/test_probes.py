@@ -210,16 +210,17 @@ def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
     an unloaded 2-core CPU, the epoch program shared with the quick-preset smoke tests through the compilation
     cache) and XSRL's state's probe R^2 beats that of the same run's untrained phi by MARGIN_UNTRAINED.
 
-    Measured, seeds 0, 1, 2 of this configuration (probe R^2 after epochs 1..4; the untrained phi of the seed):
-    seed 0: 0.216 0.225 0.224 0.249 (untrained 0.178); seed 1: 0.227 0.250 0.252 0.258 (untrained 0.175);
-    seed 2: 0.232 0.195 0.231 0.232 (untrained 0.145). Trained minus untrained after epoch 4: 0.071, 0.083,
-    0.087 (every epoch: at least 0.038); the margin is about half the smallest.
+    Measured on the pendulum's default dynamics (PyBullet's link damping and hard limits), probe R^2 of the trained
+    state after epochs 1..4 against the untrained phi of the seed: seed 0: 0.275 0.302 0.293 0.320 (untrained
+    0.182); after epoch 1 (the same configuration trained as a population): seed 0 0.274, seed 1 0.274 (untrained
+    0.202), seed 2 0.264 (untrained 0.178). Trained minus untrained: 0.138 after epoch 4 (seed 0), 0.092, 0.072,
+    0.086 after epoch 1; the margin is about half the smallest.
 
     Not asserted, because it does not hold at this scale: beating a random network (alpha's architecture, frozen
-    random weights, transfer's ``random_network``): its probe R^2 is 0.346, 0.239, 0.249 for keys 0, 1, 2, so the
-    trained state is 0.10 below to 0.02 above it. The random network's code sees the current stacked frames, which
-    show the pole; XSRL's state after 1,024 steps has learnt the background (next-frame error 116 -> 89) and only a
-    little more of the state than its initial phi."""
+    random weights, transfer's ``random_network``): its probe R^2 is 0.369, 0.258, 0.247 for keys 0, 1, 2, so seed
+    0's trained state is 0.05 below that of key 0 after 4 epochs. The random network's code sees the current stacked
+    frames, which show the pole; XSRL's state after 1,024 steps has learnt the background (next-frame error
+    131 -> 103) and only a little more of the state than its initial phi."""
     from xsrl_jax import evaluate, train, xsrl
     from xsrl_jax.logging import read_metrics
 
