@@ -10,8 +10,9 @@ plot the finished runs). The trainers log the probes of their representation eve
 ``metrics.jsonl``, see ``xsrl_jax.probes``). Plots, per env, the held-out ridge R^2 of the representation on the
 env's probe set (top; the maze: the mean R^2 of the position x, y, see ``SHOWN``) and the test-set prediction error
 (bottom: XSRL's next-frame error, RAE's reconstruction error, per-image SSE / n_stack) against training steps: the
-mean over seeds and its 95 % confidence band (Student t over seeds), with the probe of a random network and of the
-untrained phi (XSRL's seeds) as horizontal lines. Writes ``probes_curves.png`` and ``probes_curves.json`` (every
+mean over seeds and its 95 % confidence band (Student t over seeds), with the probe of a random network, of the
+untrained phi (XSRL's seeds) and of time alone (random Fourier features of the decision index) as horizontal
+lines. Writes ``probes_curves.png`` and ``probes_curves.json`` (every
 curve, every probe scalar per epoch, the references and the wall time of each run) into ``--out``.
 """
 
@@ -104,8 +105,9 @@ def train_all(jobs: list[tuple[str, dict]], as_population: bool = False) -> dict
 
 
 def references(env: str, args, seeds: list[int], num_envs: int) -> dict:
-    """The probe R^2 (:func:`shown_r2`) of a random network (one per seed) and of XSRL's untrained phi (one per
-    seed); under ``<name> probe`` all their probe scalars."""
+    """The probe R^2 (:func:`shown_r2`) of a random network (one per seed), of XSRL's untrained phi (one per seed)
+    and of time alone (``xsrl_jax.probes.clock_features``, one per seed); under ``<name> probe`` all the probe
+    scalars of the first two."""
     import jax
 
     from xsrl_jax import evaluate, probes, runs, train, xsrl
@@ -123,6 +125,10 @@ def references(env: str, args, seeds: list[int], num_envs: int) -> dict:
                         ("untrained phi", evaluate.probe_xsrl(xcfg, spec, progs.learner(key)[0].phi, ts))):
             out[name].append(shown_r2(env, probes.scalars(r)))
             out.setdefault(f"{name} probe", []).append(probes.scalars(r))
+        R, n = ts["measures"].shape[:2]  # what time alone explains: a smooth function of the decision index
+        r = probes.probe(probes.clock_features(n, R, s), ts["measures"].reshape(R * n, -1),
+                         evaluate.measure_names(ts), rollout=np.repeat(np.arange(R), n))
+        out.setdefault("time only", []).append(shown_r2(env, probes.scalars(r)))
     return out
 
 
@@ -146,6 +152,7 @@ def plot(report: dict, path: str) -> None:
     envs = report["envs"]
     fig, axes = plt.subplots(2, len(envs), figsize=(5 * len(envs), 6.4), squeeze=False)
     for j, env in enumerate(envs):
+        seen = ([], [])  # the seeds' values: the axes' limits (a 95 % t-band over 2 seeds is wide)
         for method, label in METHODS.items():
             runs = [r for r in report["runs"] if r["env"] == env and r["method"] == method and r["curve"]]
             if not runs:
@@ -153,13 +160,26 @@ def plot(report: dict, path: str) -> None:
             n = min(len(r["curve"]) for r in runs)
             steps = np.array([p[0] for p in runs[0]["curve"][:n]])
             for i, key in enumerate(("r2", "error")):
-                ys = np.array([[p[1 + i] for p in r["curve"][:n]] for r in runs], np.float64)
+                ys = np.array([[np.nan if p[1 + i] is None else p[1 + i] for p in r["curve"][:n]] for r in runs],
+                              np.float64)
                 m, lo, hi = band(ys)
-                line, = axes[i, j].plot(steps, m, marker="o", ms=3, label=f"{label} ({len(runs)})")
-                axes[i, j].fill_between(steps, lo, hi, alpha=0.2, color=line.get_color())
-        for name, style in (("random network", ":"), ("untrained phi", "--")):
-            v = report["references"][env][name]
+                line, = axes[i, j].plot(steps, m, marker="o", ms=3, label=f"{label} ({len(runs)} seeds)")
+                axes[i, j].fill_between(steps, lo, hi, alpha=0.15, color=line.get_color())
+                for y in ys:  # each seed, thin
+                    axes[i, j].plot(steps, y, color=line.get_color(), lw=0.6, alpha=0.6)
+                seen[i].append(ys)
+        for name, style in (("random network", ":"), ("untrained phi", "--"), ("time only", "-.")):
+            v = report["references"][env].get(name)
+            if v is None:
+                continue
             axes[0, j].axhline(float(np.mean(v)), color="grey", ls=style, lw=1, label=f"{name} (mean of {len(v)})")
+        for i, vals in enumerate(seen):
+            if vals:
+                v = np.concatenate([x.ravel() for x in vals])
+                v = v[np.isfinite(v)]
+                lo, hi = (min(v.min(), 0.0), 1.05) if i == 0 else (v.min(), v.max())
+                pad = 0.1 * (hi - lo)
+                axes[i, j].set_ylim(max(lo - pad, -0.5) if i == 0 else lo - pad, hi if i == 0 else hi + pad)
         axes[0, j].set_title(f"{env}: {r2_label(env)} (ridge, held out)")
         axes[1, j].set_title(f"{env}: test-set prediction error")
         axes[1, j].set_xlabel("training steps")
@@ -167,7 +187,8 @@ def plot(report: dict, path: str) -> None:
         axes[0, j].set_ylabel("R^2")
         axes[0, j].legend(fontsize=7)
         axes[1, j].legend(fontsize=7)
-    fig.suptitle(f"{report['num_envs']} agents, {report['epoch_steps']}-step epochs; mean and 95 % CI over seeds")
+    fig.suptitle(f"{report['num_envs']} agents, {report['epoch_steps']}-step epochs; mean over seeds (thin: each "
+                 "seed; band: 95 % t-interval, clipped)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -236,14 +236,6 @@ def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
 
 
 
-def _clock(n_states: int, rollouts: int, seed: int) -> np.ndarray:
-    """A representation that knows only the decision index t of each state: 20 random Fourier features of t."""
-    rng = np.random.default_rng(seed)
-    t = np.tile(np.arange(n_states, dtype=np.float64), rollouts)[:, None]
-    w, ph = rng.uniform(0.5, 20, 10) / n_states, rng.uniform(0, 2 * np.pi, 10)
-    return np.c_[np.sin(t * w + ph), np.cos(t * w + ph)]
-
-
 @pytest.mark.slow  # the pendulum probe set: 6 test sets to make, unless the learning test made them
 def test_the_maze_probe_set_cannot_tell_position_from_time():
     """Why the maze has no position learning test: its probe set is the one expert path through the U (the test
@@ -260,10 +252,10 @@ def test_the_maze_probe_set_cannot_tell_position_from_time():
     assert maze["measures"].shape[0] == 1  # one trajectory: the probe splits it into blocks
     G = maze["measures"][0].astype(np.float64)
     for seed in range(3):
-        r = probes.probe(_clock(len(G), 1, seed), G, evaluate.measure_names(maze))
+        r = probes.probe(probes.clock_features(len(G), 1, seed), G, evaluate.measure_names(maze))
         assert min(r["components"]["x"]["r2"], r["components"]["y"]["r2"]) > 0.99, r["components"]
     pend = evaluate.load_or_make_probeset("pendulum", TESTSETS)
     R, n = pend["measures"].shape[:2]
-    r = probes.probe(_clock(n, R, 0), pend["measures"].reshape(R * n, -1), evaluate.measure_names(pend),
+    r = probes.probe(probes.clock_features(n, R, 0), pend["measures"].reshape(R * n, -1), evaluate.measure_names(pend),
                      rollout=np.repeat(np.arange(R), n))
     assert r["r2"] < 0.05, r["components"]

@@ -159,6 +159,16 @@ def probe(Z: np.ndarray, G: np.ndarray, names: Sequence[str] | None = None, roll
             "split": {"by": "rollout" if multi else "block", "train": int(train.size), "test": int(test.size)}}
 
 
+def clock_features(n_states: int, rollouts: int = 1, seed: int = 0, features: int = 20) -> np.ndarray:
+    """A representation that knows only the decision index ``t`` of each state (``rollouts`` rollouts of
+    ``n_states`` states, in order): ``features`` random Fourier features of ``t`` (smooth, periods from 1/20 to 2
+    rollout lengths): the richer floor beside the linear open-loop time, for what time alone explains."""
+    rng = np.random.default_rng(seed)
+    t = np.tile(np.arange(n_states, dtype=np.float64), rollouts)[:, None]
+    w, ph = rng.uniform(0.5, 20, features // 2) / n_states, rng.uniform(0, 2 * np.pi, features // 2)
+    return np.c_[np.sin(t * w + ph), np.cos(t * w + ph)]
+
+
 def scalars(result: dict, prefix: str = "probe/") -> dict[str, float]:
     """A :func:`probe` result as flat scalars: ``probe/r2``, ``probe/gtc``, ``probe/knn_mse``,
     ``probe/r2/<component>``, ``probe/gtc/<component>`` (NaN components left out)."""
