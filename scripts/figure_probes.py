@@ -132,6 +132,19 @@ def references(env: str, args, seeds: list[int], num_envs: int) -> dict:
     return out
 
 
+def cached_references(env: str, args) -> dict:
+    """:func:`references`, kept in ``--runs`` (``references_<env>_s<seeds>.json``) and reused."""
+    path = os.path.join(args.runs, f"references_{env}_s{'_'.join(map(str, args.seeds))}.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            return json.load(f)
+    out = references(env, args, args.seeds, args.num_envs)
+    os.makedirs(args.runs, exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(out, f, indent=1)
+    return out
+
+
 def band(ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean over seeds (axis 0) and its 95 % Student-t confidence band."""
     from scipy import stats
@@ -238,7 +251,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{env} {method} seed {cfg['seed']}: {len(curve)} epochs, "
                   f"final probe R^2 {curve[-1][1] if curve else None}", flush=True)
         if not args.train_only:
-            report["references"][env] = references(env, args, args.seeds, args.num_envs)
+            report["references"][env] = cached_references(env, args)
     if args.train_only:
         return report
     report["wall_s"] = time.perf_counter() - t_all
