@@ -6,8 +6,8 @@ Trains every (env, method, seed) at a small scale (``--num-envs`` agents, ``--ep
 ``--epochs`` epochs; the defaults are the quick preset's and fit a CPU) one after another (``--population``: the
 XSRL runs of an env as one ``xsrl_jax.population`` program), or reuses the finished runs under ``--runs``
 (``--train-only``: train and stop, so that several processes can share the runs; ``--reuse-only``: train nothing,
-plot the finished runs). The trainers log the probes of their representation every epoch (``probe/r2`` in
-``metrics.jsonl``, see ``xsrl_jax.probes``). Plots, per env, the held-out ridge R^2 of the representation on the
+plot the epochs the runs there have probed). The trainers log the probes of their representation every epoch
+(``probe/r2`` in ``metrics.jsonl``, see ``xsrl_jax.probes``). Plots, per env, the held-out ridge R^2 of the representation on the
 env's probe set (top; the maze: the mean R^2 of the position x, y, see ``SHOWN``) and the test-set prediction error
 (bottom: XSRL's next-frame error, RAE's reconstruction error, per-image SSE / n_stack) against training steps: the
 mean over seeds and its 95 % confidence band (Student t over seeds), with the probe of a random network, of the
@@ -146,13 +146,13 @@ def cached_references(env: str, args) -> dict:
 
 
 def band(ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean over seeds (axis 0) and its 95 % Student-t confidence band."""
+    """Mean over seeds (axis 0, NaN-padded) and its 95 % Student-t confidence band (none where one seed)."""
     from scipy import stats
 
-    m = ys.mean(0)
-    if ys.shape[0] < 2:
-        return m, m, m
-    h = stats.t.ppf(0.975, ys.shape[0] - 1) * ys.std(0, ddof=1) / np.sqrt(ys.shape[0])
+    k = np.isfinite(ys).sum(0)  # the seeds that reached each step (NaN: a run that stopped earlier)
+    m = np.nanmean(ys, 0)
+    sd = np.array([np.nanstd(c, ddof=1) if n > 1 else 0.0 for c, n in zip(ys.T, k)])
+    h = np.where(k > 1, stats.t.ppf(0.975, np.maximum(k - 1, 1)) * sd / np.sqrt(np.maximum(k, 1)), 0.0)
     return m, m - h, m + h
 
 
@@ -170,11 +170,12 @@ def plot(report: dict, path: str) -> None:
             runs = [r for r in report["runs"] if r["env"] == env and r["method"] == method and r["curve"]]
             if not runs:
                 continue
-            n = min(len(r["curve"]) for r in runs)
-            steps = np.array([p[0] for p in runs[0]["curve"][:n]])
+            n = max(len(r["curve"]) for r in runs)
+            steps = np.array([p[0] for p in max((r["curve"] for r in runs), key=len)])
             for i, key in enumerate(("r2", "error")):
-                ys = np.array([[np.nan if p[1 + i] is None else p[1 + i] for p in r["curve"][:n]] for r in runs],
-                              np.float64)
+                ys = np.full((len(runs), n), np.nan)
+                for r, y in zip(runs, ys):
+                    y[:len(r["curve"])] = [np.nan if p[1 + i] is None else p[1 + i] for p in r["curve"]]
                 m, lo, hi = band(ys)
                 line, = axes[i, j].plot(steps, m, marker="o", ms=3, label=f"{label} ({len(runs)} seeds)")
                 axes[i, j].fill_between(steps, lo, hi, alpha=0.15, color=line.get_color())
@@ -221,7 +222,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--population", action="store_true", help="train the XSRL runs of an env as one population")
     ap.add_argument("--train-only", action="store_true", help="train (or reuse) the runs, then stop")
     ap.add_argument("--reuse-only", action="store_true",
-                    help="train nothing: plot the finished runs (the others are left out)")
+                    help="train nothing: plot the runs there are, finished or not (their probed epochs)")
     args = ap.parse_args(argv)
     from xsrl_jax import compile_cache
     from xsrl_jax.logging import read_metrics
@@ -233,8 +234,8 @@ def main(argv: list[str] | None = None) -> dict:
     for env in args.envs:
         jobs = [(method, run_config(method, env, seed, args, os.path.join(args.runs, f"{env}_{method}_s{seed}")))
                 for method in args.methods for seed in args.seeds]
-        if args.reuse_only:
-            jobs = [(m, c) for m, c in jobs if finished(c)]
+        if args.reuse_only:  # every run with a probed epoch, finished or not
+            jobs = [(m, c) for m, c in jobs if os.path.exists(os.path.join(c["run_dir"], "metrics.jsonl"))]
         else:
             wall = train_all(jobs, args.population)
             report.setdefault("train_wall_s", {})[env] = wall
