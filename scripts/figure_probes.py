@@ -7,8 +7,8 @@ Trains every (env, method, seed) at a small scale (``--num-envs`` agents, ``--ep
 XSRL runs of an env as one ``xsrl_jax.population`` program), or reuses the finished runs under ``--runs``
 (``--train-only``: train and stop, so that several processes can share the runs; ``--reuse-only``: train nothing,
 plot the epochs the runs there have probed). The trainers log the probes of their representation every epoch
-(``probe/r2`` in ``metrics.jsonl``, see ``xsrl_jax.probes``). Plots, per env, the held-out ridge R^2 of the representation on the
-env's probe set (top; the maze: the mean R^2 of the position x, y, see ``SHOWN``) and the test-set prediction error
+(``probe/r2`` in ``metrics.jsonl``, see ``xsrl_jax.probes``). Plots, per env, the held-out ridge R^2 of the
+representation on the env's probe set (top; the maze: the mean R^2 of the position x, y, see ``SHOWN``) and the test-set prediction error
 (bottom: XSRL's next-frame error, RAE's reconstruction error, per-image SSE / n_stack) against training steps: the
 mean over seeds and its 95 % confidence band (Student t over seeds), with the probe of a random network, of the
 untrained phi (XSRL's seeds) and of time alone (random Fourier features of the decision index) as horizontal
