@@ -8,12 +8,12 @@ XSRL runs of an env as one ``xsrl_jax.population`` program), or reuses the finis
 (``--train-only``: train and stop, so that several processes can share the runs; ``--reuse-only``: train nothing,
 plot the epochs the runs there have probed). The trainers log the probes of their representation every epoch
 (``probe/r2`` in ``metrics.jsonl``, see ``xsrl_jax.probes``). Plots, per env, the held-out ridge R^2 of the
-representation on the env's probe set (top; the maze: the mean R^2 of the position x, y, see ``SHOWN``) and the test-set prediction error
-(bottom: XSRL's next-frame error, RAE's reconstruction error, per-image SSE / n_stack) against training steps: the
-mean over seeds and its 95 % confidence band (Student t over seeds), with the probe of a random network, of the
-untrained phi (XSRL's seeds) and of time alone (random Fourier features of the decision index) as horizontal
-lines. Writes ``probes_curves.png`` and ``probes_curves.json`` (every
-curve, every probe scalar per epoch, the references and the wall time of each run) into ``--out``.
+representation on the env's probe set (top; the maze: the mean R^2 of the position x, y, see ``SHOWN``) and the
+test-set prediction error (bottom: XSRL's next-frame error, RAE's reconstruction error, per-image SSE / n_stack)
+against training steps: each seed (thin), the mean over seeds and its 95 % confidence band (Student t over seeds),
+with the probe of a random network, of the untrained phi (XSRL's seeds) and of time alone (random Fourier features
+of the decision index) as horizontal lines. Writes ``probes_curves.png`` and ``probes_curves.json`` (every curve,
+every probe scalar per epoch, the references and the wall time of each run) into ``--out``.
 """
 
 from __future__ import annotations
@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--num-envs", type=int, default=4)
     ap.add_argument("--epoch-steps", type=int, default=256)
-    ap.add_argument("--epochs", type=int, default=6)
+    ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--population", action="store_true", help="train the XSRL runs of an env as one population")
     ap.add_argument("--train-only", action="store_true", help="train (or reuse) the runs, then stop")
     ap.add_argument("--reuse-only", action="store_true",
