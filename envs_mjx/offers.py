@@ -29,11 +29,14 @@ class Score:
 @dataclasses.dataclass(frozen=True)
 class ScriptedTestset:
     """The scripted test trajectory of the next-frame error (spec 8): ``decisions`` decisions of ``controller``
-    (fed the ground truth of the current state) from a reset of the env in ``mode``."""
+    (fed the ground truth of the current state) from a reset of the env in ``mode``. Where that reset starts from a
+    random state, the probe set holds ``probe_rollouts`` such trajectories (from the next seeds), held out by
+    rollout; one trajectory otherwise."""
 
     mode: str
     decisions: int
     controller: Controller
+    probe_rollouts: int = 1
 
 
 @dataclasses.dataclass(frozen=True)

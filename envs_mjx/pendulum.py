@@ -51,7 +51,8 @@ class Pendulum(TorqueEnv):
             ground_truth=("x", "x_dot", "cos_theta", "sin_theta", "theta_dot"),
             position=("x", "cos_theta", "sin_theta"),
             score=Score("return", -312.0, 894.0),  # spec 6.7
-            testset=ScriptedTestset(mode="task", decisions=100, controller=swingup_controller(self.mj_model)),
+            testset=ScriptedTestset(mode="task", decisions=100, controller=swingup_controller(self.mj_model),
+                                    probe_rollouts=6),  # its task-mode reset is random: six rollouts to probe
             random_starts=RandomStarts(mode="task", options=(("task_horizon", 250), ("terminate_on_fall", False)),
                                        policy=True))  # spec 5: RAE-explor episodes of 250..281 decisions
 

@@ -1,4 +1,4 @@
-"""Test datasets on disk (xsrl_jax/evaluate.py): runs started together share one file, made once (CPU)."""
+"""Test datasets on disk (xsrl_jax/testsets.py): runs started together share one file, made once (CPU)."""
 
 from __future__ import annotations
 
@@ -9,24 +9,24 @@ import time
 import numpy as np
 import pytest
 
-from xsrl_jax import evaluate
+from xsrl_jax import testsets
 
 
 def test_runs_started_together_make_the_test_set_once(tmp_path, monkeypatch):
     calls = []
 
-    def slow_make(name, options=None, seed=evaluate.TESTSET_SEED):
+    def slow_make(name, options=None, seed=testsets.TESTSET_SEED):
         calls.append(name)
         time.sleep(0.5)  # long enough for the other runs to find the file missing and wait for it
         return {"observations": np.full((3, 9, 64, 64), len(calls), np.uint8), "actions": np.zeros((2, 1), np.float32),
                 "measures": np.zeros((3, 5), np.float32), "env": np.asarray(name), "seed": np.asarray(0)}
 
-    monkeypatch.setattr(evaluate, "make_testset", slow_make)
+    monkeypatch.setattr(testsets, "make_testset", slow_make)
     out, errors = [None] * 4, []
 
     def load(i):
         try:
-            out[i] = evaluate.load_or_make_testset("pendulum", str(tmp_path / "testsets"))
+            out[i] = testsets.load_or_make_testset("pendulum", str(tmp_path / "testsets"))
         except Exception as e:  # noqa: BLE001
             errors.append(e)
 
@@ -42,7 +42,7 @@ def test_runs_started_together_make_the_test_set_once(tmp_path, monkeypatch):
     # a file of another env under this name is refused, not used
     os.replace(tmp_path / "testsets" / "testset_pendulum.npz", tmp_path / "testsets" / "testset_cheetah.npz")
     with pytest.raises(ValueError, match="not a test set of 'cheetah'"):
-        evaluate.load_or_make_testset("cheetah", str(tmp_path / "testsets"))
+        testsets.load_or_make_testset("cheetah", str(tmp_path / "testsets"))
 
 
 def test_xsrl_states_follow_phi_as_training_runs_it():
@@ -71,13 +71,13 @@ def test_xsrl_states_follow_phi_as_training_runs_it():
         for t in range(4):
             s = xsrl.phi_apply(nets, phi, o[t:t + 1], s, acts[t:t + 1])
             want.append(s[0])
-        codes = evaluate.encoder_codes(nets.alpha, phi["alpha"], obs)
-        states = evaluate.xsrl_states(nets, cfg, phi, obs, acts)
+        codes = testsets.encoder_codes(nets.alpha, phi["alpha"], obs)
+        states = testsets.xsrl_states(nets, cfg, phi, obs, acts)
         return states, jnp.stack(want), codes, nets.alpha.apply(phi["alpha"], o)
 
     states, want, codes, alpha = both(jax.random.PRNGKey(0))
     assert states.shape == (5, 20)
     np.testing.assert_allclose(states, want, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(codes, alpha, rtol=1e-6)
-    assert evaluate.measure_names({"env": np.asarray("pendulum"), "measures": np.zeros((3, 5))})[2] == "cos_theta"
-    assert evaluate.measure_names({"env": np.asarray("other"), "measures": np.zeros((3, 2))}) == ["0", "1"]
+    assert testsets.measure_names({"env": np.asarray("pendulum"), "measures": np.zeros((3, 5))})[2] == "cos_theta"
+    assert testsets.measure_names({"env": np.asarray("other"), "measures": np.zeros((3, 2))}) == ["0", "1"]

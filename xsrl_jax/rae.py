@@ -37,7 +37,7 @@ from flax import struct
 
 import envs_mjx
 from envs_mjx.wrappers import staggered_horizons
-from xsrl_jax import cli_config, config, evaluate, runner, runs, sac, xsrl
+from xsrl_jax import cli_config, config, runner, runs, sac, testsets, xsrl
 from xsrl_jax import networks as nw
 from xsrl_jax.checkpoint import template
 from xsrl_jax.config import RAEConfig
@@ -297,9 +297,9 @@ class RAEAlgorithm(runner.Algorithm):
         self.nets = make_nets(rcfg, self.n_stack)
         self.epoch, self.init = progs.epoch, progs.init
         self.template = lambda key: template(progs.raw_init, key)
-        testset = evaluate.load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
+        testset = testsets.load_or_make_testset(cfg["env"]["name"], cfg.get("testset_dir", "runs/testsets"),
                                                 dict(cfg["env"].get("options") or {}))
-        self._error = evaluate.bind_testset(progs.error, testset, keys=("observations",))
+        self._error = testsets.bind_testset(progs.error, testset, keys=("observations",))
 
     def evaluate(self, carry) -> float:
         return self._error(carry.rae.enc, carry.rae.dec)
@@ -308,7 +308,7 @@ class RAEAlgorithm(runner.Algorithm):
         return logs["loss"]
 
     def probes(self, carry, epoch: int) -> dict[str, float]:
-        return evaluate.epoch_probes_encoder(self.cfg, epoch, self.nets.encoder, carry.rae.enc, self.cfg["env"]["name"],
+        return testsets.epoch_probes_encoder(self.cfg, epoch, self.nets.encoder, carry.rae.enc, self.cfg["env"]["name"],
                                              dict(self.cfg["env"].get("options") or {}))
 
     def metrics(self, carry, logs: dict) -> dict[str, float]:

@@ -24,7 +24,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from xsrl_jax import cli_config, config, evaluate, host, parallel, runner, runs, xsrl
+from xsrl_jax import cli_config, config, host, parallel, runner, runs, testsets, xsrl
 from xsrl_jax.checkpoint import CheckpointError, template
 from xsrl_jax.logging import RunLogger
 
@@ -76,7 +76,7 @@ def _programs(env_json: str, xcfg: xsrl.XSRLConfig) -> Programs:
         learner=jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k)),
         start=jax.jit(lambda st, keys: xsrl.start_carry(venv, xcfg, spec, st, keys)),
         epoch=jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0),
-        error=jax.jit(lambda phi, omega, ts: evaluate.next_frame_error(nets, phi, omega, ts, spec.n_stack)))
+        error=jax.jit(lambda phi, omega, ts: testsets.next_frame_error(nets, phi, omega, ts, spec.n_stack)))
 
 
 def run(cfg: dict) -> dict:
@@ -129,14 +129,14 @@ class XSRLAlgorithm(runner.Algorithm):
             # a resume restores the carry over a traced template and the PyBullet envs from the saved state
             self.template = lambda key: host.carry_template(xcfg.num_envs, xcfg, spec)
             ts_name, ts_options = venv.testset
-            error = jax.jit(lambda phi, omega, ts: evaluate.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega,
+            error = jax.jit(lambda phi, omega, ts: testsets.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega,
                                                                              ts, spec.n_stack))
         else:
             self._device_programs(progs)
             ts_name, ts_options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
             error = progs.error
-        testset = evaluate.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
-        self._error = evaluate.bind_testset(error, testset)
+        testset = testsets.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
+        self._error = testsets.bind_testset(error, testset)
         self._testset_of = (ts_name, ts_options)
         self.end_detection = None  # envs with an exploration map: when an agent first crossed its end line (Figure 6)
 
@@ -167,7 +167,7 @@ class XSRLAlgorithm(runner.Algorithm):
         return logs["steps"]["loss_next_obs"]
 
     def probes(self, carry, epoch: int) -> dict[str, float]:
-        return evaluate.epoch_probes(self.cfg, epoch, self.xcfg, self.spec, carry.xsrl.phi, *self._testset_of)
+        return testsets.epoch_probes(self.cfg, epoch, self.xcfg, self.spec, carry.xsrl.phi, *self._testset_of)
 
     def metrics(self, carry, logs: dict) -> dict[str, float]:
         return _epoch_scalars(logs, self.xcfg)
