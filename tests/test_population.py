@@ -213,7 +213,7 @@ def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp
     # order); the actions are random (from the keys), so the env states are the solo run's exactly and only the
     # networks' rounding differs, never amplified through the actions as in XSRL. Measured on a 2-core CPU after one
     # 8-step epoch: losses within 1.2e-7, the worst leaf 2.0e-6 (Adam's second moment of an encoder kernel: a square
-    # of the gradients, so twice their relative rounding, on entries near 0); the parameters themselves closer
+    # of the gradients, so twice their relative rounding, on entries near 0)
     pop, logs, finite = g.epoch(pop, jnp.asarray([True, True]), {})
     assert finite.tolist() == [True, True] and np.asarray(logs["loss"]).shape == (2, 8)
     for k in range(2):
