@@ -368,8 +368,10 @@ def run_group(members: list[Member], g, solo_init: Callable, algo_of: Callable[[
 
 def main(argv: list[str] | None = None) -> None:
     """``python -m xsrl_jax.population ...``: the same as ``python -m xsrl_jax.train seeds=[...] algos=[...] ...``."""
+    from envs_mjx import xla_flags
     from xsrl_jax import population_cli
 
+    xla_flags.apply()  # as xsrl_jax.train, before JAX's backend starts
     population_cli.main("train", argv)
 
 
