@@ -153,7 +153,7 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
     p = subprocess.run(base + ["seeds=[0,1]", "algos=[xsrl]", "max_epochs=1", f"run_dir={root}"], cwd=ROOT,
                        capture_output=True, text=True, timeout=3600)
     assert p.returncode == 0, p.stderr[-3000:]
-    printed = json.loads(p.stdout[p.stdout.rindex("\n[") + 1:])
+    printed = json.loads(p.stdout[p.stdout.rfind("\n[") + 1:])  # the summaries, printed last
     for seed, s in zip((0, 1), printed):
         d = root / f"xsrl_s{seed}"
         assert s["run_dir"] == str(d) and s["stopped"] == "max_epochs" and s["epochs"] == 1
