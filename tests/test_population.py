@@ -153,7 +153,7 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
     p = subprocess.run(base + ["seeds=[0,1]", "algos=[xsrl]", "max_epochs=1", f"run_dir={root}"], cwd=ROOT,
                        capture_output=True, text=True, timeout=3600)
     assert p.returncode == 0, p.stderr[-3000:]
-    printed = json.loads(p.stdout[p.stdout.rindex("\n[") + 1:])
+    printed = json.loads(p.stdout[p.stdout.rfind("\n[") + 1:])  # the summaries, printed last
     for seed, s in zip((0, 1), printed):
         d = root / f"xsrl_s{seed}"
         assert s["run_dir"] == str(d) and s["stopped"] == "max_epochs" and s["epochs"] == 1
@@ -209,8 +209,11 @@ def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp
     for k in range(2):  # the solo run's initial state of the seed, bit for bit
         _assert_same(population.member(pop, k), solo[k])
     # one epoch of both members: member k = the solo epoch of its seed, every leaf of the carry (networks, Adam
-    # states, env states, keys) within the bound; the actions are random (from the keys), so the env states are
-    # the solo run's exactly and only the networks' rounding differs
+    # states, env states, keys) within LOSS_RTOL / PARAM_RTOL (the reason above: grouped convolutions sum in another
+    # order); the actions are random (from the keys), so the env states are the solo run's exactly and only the
+    # networks' rounding differs, never amplified through the actions as in XSRL. Measured on a 2-core CPU after one
+    # 8-step epoch: losses within 1.2e-7, the worst leaf 2.0e-6 (Adam's second moment of an encoder kernel: a square
+    # of the gradients, so twice their relative rounding, on entries near 0)
     pop, logs, finite = g.epoch(pop, jnp.asarray([True, True]), {})
     assert finite.tolist() == [True, True] and np.asarray(logs["loss"]).shape == (2, 8)
     for k in range(2):
