@@ -52,78 +52,111 @@ def label(rep: Representation) -> str:
     return LABELS[rep.name]
 
 
-def run(cfg: dict) -> dict:
-    """A transfer run from a plain config dict (the resolved Hydra config); returns result.json's content."""
-    runner.setup(cfg)
-    env_cfg = cfg["env"]
-    scfg = sac.sac_config(cfg["sac"])  # bad keys fail before anything is built
-    repr_cfg = dict(cfg["repr"])
-    if repr_cfg.get("name") not in REPRS:
-        raise ReprError(f"unknown representation {repr_cfg.get('name')!r}; valid: {list(REPRS)}")
-    seed = int(cfg["seed"])
-    env = make_task_env(env_cfg["name"], pixels=repr_cfg["name"] in PIXEL_REPRS, **dict(env_cfg.get("options") or {}))
-    rep = make_repr(env, repr_cfg, jax.random.fold_in(jax.random.PRNGKey(seed), 7))
-    renv = ReprEnv(env, rep)
-    run_dir = cfg["run_dir"]
-    if os.path.exists(os.path.join(run_dir, "result.json")) and not cfg.get("overwrite", False):
-        raise ReprError(f"{run_dir} already holds a finished transfer run (result.json); pass overwrite=true or "
-                        f"choose another run_dir")
-    runs.write_config(run_dir, cfg)
+class TransferRun:
+    """One transfer run directory: its env and representation (built and checked by ``__init__``, which writes
+    nothing), then :meth:`open` (config.json, the logger), :meth:`progress` per evaluation, :meth:`finish` (the
+    policy, result.json). :func:`run` drives one with ``sac.train_sac``, ``xsrl_jax.sac_population`` many."""
 
-    logger = RunLogger(run_dir, tensorboard=bool(cfg.get("tensorboard", True)))
-    env_name = env_cfg["name"]
-    t0 = time.perf_counter()
-    curve = []
+    def __init__(self, cfg: dict):
+        self.cfg = cfg
+        env_cfg = cfg["env"]
+        self.scfg = sac.sac_config(cfg["sac"])  # bad keys fail before anything is built
+        repr_cfg = dict(cfg["repr"])
+        if repr_cfg.get("name") not in REPRS:
+            raise ReprError(f"unknown representation {repr_cfg.get('name')!r}; valid: {list(REPRS)}")
+        self.seed = int(cfg["seed"])
+        self.env_name = env_cfg["name"]
+        env = make_task_env(env_cfg["name"], pixels=repr_cfg["name"] in PIXEL_REPRS,
+                            **dict(env_cfg.get("options") or {}))
+        self.rep = make_repr(env, repr_cfg, jax.random.fold_in(jax.random.PRNGKey(self.seed), 7))
+        self.renv = ReprEnv(env, self.rep)
+        self.run_dir = cfg["run_dir"]
+        self.final_episodes = int(cfg.get("final_episodes", 100))
+        if os.path.exists(os.path.join(self.run_dir, "result.json")) and not cfg.get("overwrite", False):
+            raise ReprError(f"{self.run_dir} already holds a finished transfer run (result.json); pass "
+                            f"overwrite=true or choose another run_dir")
+        self.curve: list[dict] = []
+        self.logger = None
 
-    def progress(step: int, metrics: dict) -> None:
+    def open(self) -> None:
+        runs.write_config(self.run_dir, self.cfg)
+        self.logger = RunLogger(self.run_dir, tensorboard=bool(self.cfg.get("tensorboard", True)))
+        self.t0 = time.perf_counter()
+
+    def close(self) -> None:
+        if self.logger is not None:
+            self.logger.close()
+            self.logger = None
+
+    def progress(self, step: int, metrics: dict, echo: bool = True) -> dict:
         score = float(metrics.get("eval/episode_score", np.nan))
-        row = {"eval/score": score, "eval/score_normalised": float(normalise_score(env_name, score)),
+        row = {"eval/score": score, "eval/score_normalised": float(normalise_score(self.env_name, score)),
                "eval/score_std": float(metrics.get("eval/episode_score_std", np.nan)),
                "eval/return": float(metrics.get("eval/episode_reward", np.nan)),
-               "gradient_steps": sac.gradient_steps(scfg, step), "walltime_s": time.perf_counter() - t0}
+               "gradient_steps": sac.gradient_steps(self.scfg, step), "walltime_s": time.perf_counter() - self.t0}
         for k in ("training/critic_loss", "training/actor_loss", "training/alpha", "training/sps"):
             if k in metrics:
                 row[k] = float(metrics[k])
-        curve.append({"env_steps": int(step), **row})
-        logger.scalars(int(step), row)
-        if cfg.get("progress", True):
+        self.curve.append({"env_steps": int(step), **row})
+        self.logger.scalars(int(step), row)
+        if self.cfg.get("progress", True) and echo:
             print(f"[transfer] env steps {step}: score {score:.2f} (normalised {row['eval/score_normalised']:.3f})",
                   flush=True)
+        return row
 
-    try:
-        make_policy, params, _ = sac.train_sac(renv, scfg, seed, progress)
-        train_time = time.perf_counter() - t0
-        n_final = int(cfg.get("final_episodes", 100))
-        if n_final == scfg.num_eval_envs and curve:
-            # Brax's last evaluation already is n_final deterministic episodes of the final policy
-            last = curve[-1]
-            final = {"score": None, "mean": last["eval/score"], "std": last["eval/score_std"],
-                     "reward": last["eval/return"]}
-        else:
-            ep = sac.evaluate_policy(renv, make_policy, params, n_final, jax.random.PRNGKey(seed + 10_000))
-            final = {"score": ep["score"].tolist(), "mean": float(np.mean(ep["score"])),
-                     "std": float(np.std(ep["score"])), "reward": float(np.mean(ep["reward"]))}
-        eval_time = time.perf_counter() - t0 - train_time
+    def last_evaluation(self) -> dict | None:
+        """Brax's last evaluation when it already is ``final_episodes`` deterministic episodes of the final policy."""
+        if self.final_episodes == self.scfg.num_eval_envs and self.curve:
+            last = self.curve[-1]
+            return {"score": None, "mean": last["eval/score"], "std": last["eval/score_std"],
+                    "reward": last["eval/return"]}
+        return None
+
+    @staticmethod
+    def final_of(ep: dict) -> dict:
+        return {"score": np.asarray(ep["score"]).tolist(), "mean": float(np.mean(ep["score"])),
+                "std": float(np.std(ep["score"])), "reward": float(np.mean(ep["reward"]))}
+
+    def finish(self, params, final: dict, train_time: float, eval_time: float, **extra) -> dict:
+        """Saves the policy, logs the final score and writes result.json; returns its content."""
+        env_name, scfg, renv, rep, curve = self.env_name, self.scfg, self.renv, self.rep, self.curve
         score = float(final["mean"])
-        sac.save_policy(run_dir, params, {"obs_size": renv.observation_size, "action_size": renv.action_size,
-                                          "hidden": list(scfg.hidden), "normalize": scfg.normalize_observations,
-                                          "env": env_name, "repr": rep.name})
+        sac.save_policy(self.run_dir, params, {"obs_size": renv.observation_size, "action_size": renv.action_size,
+                                               "hidden": list(scfg.hidden), "normalize": scfg.normalize_observations,
+                                               "env": env_name, "repr": rep.name})
         result = {
-            "env": env_name, "repr": rep.name, "label": label(rep), "seed": seed, "repr_meta": rep.meta,
-            "score_name": env_score(env_name).name, "final_episodes": n_final,
+            "env": env_name, "repr": rep.name, "label": label(rep), "seed": self.seed, "repr_meta": rep.meta,
+            "score_name": env_score(env_name).name, "final_episodes": self.final_episodes,
             "final_score": score, "final_score_std": float(final["std"]),
             "final_score_normalised": float(normalise_score(env_name, score)),
             "final_return": float(final["reward"]), "final_scores": final["score"],
             "env_steps": int(scfg.num_timesteps), "gradient_steps": sac.gradient_steps(scfg, curve[-1]["env_steps"])
             if curve else 0, "train_time_s": train_time, "eval_time_s": eval_time,
-            "obs_size": renv.observation_size, "curve": curve,
+            "obs_size": renv.observation_size, **extra, "curve": curve,
         }
-        logger.scalars(int(curve[-1]["env_steps"]) if curve else 0,
-                       {"final/score": score, "final/score_normalised": result["final_score_normalised"]})
+        self.logger.scalars(int(curve[-1]["env_steps"]) if curve else 0,
+                            {"final/score": score, "final/score_normalised": result["final_score_normalised"]})
+        self.close()
+        runs.write_json(os.path.join(self.run_dir, "result.json"), result)
+        return result
+
+
+def run(cfg: dict) -> dict:
+    """A transfer run from a plain config dict (the resolved Hydra config); returns result.json's content."""
+    runner.setup(cfg)
+    tr = TransferRun(cfg)
+    tr.open()
+    try:
+        make_policy, params, _ = sac.train_sac(tr.renv, tr.scfg, tr.seed, tr.progress)
+        train_time = time.perf_counter() - tr.t0
+        final = tr.last_evaluation()
+        if final is None:
+            final = tr.final_of(sac.evaluate_policy(tr.renv, make_policy, params, tr.final_episodes,
+                                                    jax.random.PRNGKey(tr.seed + 10_000)))
+        eval_time = time.perf_counter() - tr.t0 - train_time
+        return tr.finish(params, final, train_time, eval_time)
     finally:
-        logger.close()
-    runs.write_json(os.path.join(run_dir, "result.json"), result)
-    return result
+        tr.close()
 
 
 def register_resolvers() -> None:
