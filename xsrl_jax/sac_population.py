@@ -449,12 +449,9 @@ def main(argv: list[str] | None = None) -> None:
     import json
     import sys
 
-    from envs_mjx import xla_flags
-
     from xsrl_jax import cli_config
     from xsrl_jax.runs import ReprError
 
-    xla_flags.apply()
     try:
         results = run(configs(sys.argv[1:] if argv is None else argv))
     except (cli_config.ConfigError, ReprError) as e:
@@ -464,4 +461,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
+    from envs_mjx import xla_flags
+
+    xla_flags.apply()  # the project's XLA flags, before JAX's backend starts
     main()

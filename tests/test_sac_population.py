@@ -1,0 +1,156 @@
+"""SAC populations (xsrl_jax.sac_population): member k of a population follows Brax's own ``train_sac`` (the solo
+transfer run) of its seed, leaf by leaf; the population CLI writes run directories that the solo tools read; the
+members' representation parameters are per-member data; bad member lists are refused (CPU, tiny budgets)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from xsrl_jax import representations, sac
+from xsrl_jax import sac_population as sp
+from xsrl_jax.cli_config import ConfigError
+from xsrl_jax.representations import ReprEnv
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SEEDS = [5, 3]
+# 20-decision episodes, 4 envs: 8 prefill actor steps, then 8 actor steps of 2 gradient steps each (16 in all)
+TINY = dict(num_timesteps=64, num_envs=4, grad_updates_per_step=2, batch_size=16, min_replay_size=32,
+            max_replay_size=64, num_evals=2, num_eval_envs=4)
+CLI_TINY = ["preset=quick"] + [f"sac.{k}={v}" for k, v in TINY.items()]
+# Brax's train_sac runs its programs under pmap on one device, the population under jit(vmap) over members: XLA
+# compiles the two to different programs (batched matrix products, other fusions), whose float32 sums round in
+# another order (~1e-7 relative per operation). Over 16 SGD steps of Adam (which divides by sqrt(v) and so
+# amplifies small gradient differences) this grows to ~1e-5 of a leaf's scale; the bound leaves 100x room and is
+# still ~100x below the distance between two seeds' runs (checked below, so it cannot pass vacuously).
+RTOL = 1e-3
+
+
+def ground_truth_env() -> ReprEnv:
+    env = representations.make_task_env("pendulum", pixels=False, task_horizon=20)
+    return ReprEnv(env, representations.make_repr(env, {"name": "ground_truth"}))
+
+
+def rel_dist(a, b) -> float:
+    """Largest per-leaf distance relative to the leaf's scale."""
+    d = jax.tree.map(lambda x, y: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))) /
+                     (np.max(np.abs(np.asarray(y, np.float64))) + 1e-12)), a, b)
+    return max(jax.tree.leaves(d))
+
+
+@pytest.fixture(scope="module")
+def runs():
+    renv = ground_truth_env()
+    scfg = sac.SACConfig(**TINY)
+    solo = {}
+    for s in SEEDS:
+        curve = []
+        _, params, metrics = sac.train_sac(renv, scfg, s, lambda step, m: curve.append((int(step), m)))
+        solo[s] = {"params": params, "curve": curve, "metrics": metrics}
+    curve = []
+    progs, state, metrics = sp.train(renv, scfg, SEEDS, progress_fn=lambda step, ms: curve.append((int(step), ms)))
+    return {"renv": renv, "scfg": scfg, "solo": solo, "progs": progs, "state": state, "curve": curve,
+            "metrics": metrics}
+
+
+def test_members_follow_brax_train_sac(runs):
+    scfg, state = runs["scfg"], runs["state"]
+    params = (state.training.normalizer_params, state.training.policy_params)
+    for k, s in enumerate(SEEDS):
+        solo = runs["solo"][s]
+        # the same evaluation points (env steps) as Brax's loop
+        assert [st for st, _ in runs["curve"]] == [st for st, _ in solo["curve"]] == [0, 64]
+        mine = sp.member(params, k)
+        dist = rel_dist(mine, solo["params"])
+        assert dist < RTOL, (s, dist)
+        # the normaliser saw exactly Brax's number of observations; the same gradient steps
+        assert int(mine[0].count) == int(solo["params"][0].count) == 64 * 1
+        assert int(sp.member(state.training.gradient_steps, k).to_numpy()) == sac.gradient_steps(scfg, 64) == 16
+        assert int(sp.member(state.training.env_steps, k).to_numpy()) == 64
+        # evaluation: the initial policy's episodes are the same ones, the final scores close
+        for (_, ms), (_, ref) in zip(runs["curve"], solo["curve"]):
+            np.testing.assert_allclose(ms[k]["eval/episode_score"], ref["eval/episode_score"], rtol=1e-4)
+        for key in ("training/critic_loss", "training/actor_loss", "training/alpha", "training/buffer_current_size"):
+            np.testing.assert_allclose(runs["metrics"][k][key], solo["metrics"][key], rtol=1e-3)
+    # not vacuous: another seed's run is far outside the bound
+    assert rel_dist(sp.member(params, 0)[1], runs["solo"][SEEDS[1]]["params"][1]) > 30 * RTOL
+
+
+def test_population_cli_writes_solo_run_dirs(runs, tmp_path):
+    """``python -m xsrl_jax.sac_population ... seeds=[5,3]``: one run directory per member, with what a solo
+    transfer run writes (config, metrics, policy, result.json), read by load_policy and scripts/table4.py."""
+    out = tmp_path / "pop"
+    sp.main(["env=pendulum", "repr=ground_truth", f"seeds=[{SEEDS[0]},{SEEDS[1]}]", *CLI_TINY, f"run_dir={out}",
+             "tensorboard=false", "progress=false"])
+    spec = importlib.util.spec_from_file_location("table4", os.path.join(ROOT, "scripts", "table4.py"))
+    table4 = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table4)
+    found = table4.find_results([str(out)])
+    assert [os.path.basename(r["dir"]) for r in found] == ["ground_truth_s3", "ground_truth_s5"]
+    for k, s in enumerate(SEEDS):
+        d = out / f"ground_truth_s{s}"
+        assert {"config.json", "metrics.jsonl", "policy", "result.json"} <= set(os.listdir(d))
+        res = json.load(open(d / "result.json"))
+        assert res["seed"] == s and res["env"] == "pendulum" and res["label"] == "ground truth"
+        assert res["population_size"] == 2 and res["population_index"] == k
+        # the same program on the same data as the fixture's population: the same curve, to the last digit
+        assert [r["eval/score"] for r in res["curve"]] == [float(ms[k]["eval/episode_score"])
+                                                          for _, ms in runs["curve"]]
+        assert res["final_score"] == res["curve"][-1]["eval/score"] and res["gradient_steps"] == 16
+        assert json.load(open(d / "config.json"))["seed"] == s
+        policy, meta = sac.load_policy(str(d), deterministic=True, env_name="pendulum", repr_name="ground_truth")
+        obs = jnp.ones((3, 5))
+        state = runs["state"]
+        ref = runs["progs"].make_policy(sp.member((state.training.normalizer_params, state.training.policy_params),
+                                                  k), deterministic=True)(obs, jax.random.PRNGKey(0))[0]
+        np.testing.assert_array_equal(policy(obs, jax.random.PRNGKey(0)), ref)
+    tab = table4.table(found, reps=50)
+    assert tab["cells"]["pendulum/ground truth"]["n"] == 2
+    # a finished population is not overwritten silently
+    with pytest.raises(SystemExit) as e:
+        sp.main(["env=pendulum", "repr=ground_truth", "seeds=[5,3]", *CLI_TINY, f"run_dir={out}"])
+    assert e.value.code == 2
+
+
+def test_representation_parameters_are_member_data(runs):
+    """Members with their own representation parameters share one program: features W_k @ ground truth with
+    W = I (the ground truth itself: member 0 is Brax's ground-truth run of its seed) and W = 2 I (the normaliser
+    removes the factor exactly: the same policy, a doubled running mean)."""
+    gt = runs["renv"]
+    eye = jnp.eye(gt.repr.dim)
+    empty = jnp.zeros((0,), jnp.float32)
+    linear = representations.Representation(
+        "linear", gt.repr.dim, False, eye,
+        reset=lambda w, obs, key: (w @ gt.repr.reset({}, obs, key)[0], empty),
+        step=lambda w, o, s, a, o1, key: (w @ gt.repr.step({}, o, s, a, o1, key)[0], empty))
+    renv = ReprEnv(gt.env, linear)
+    assert sp.program_key(renv) == sp.program_key(ReprEnv(gt.env, dataclasses.replace(linear, frozen=2 * eye)))
+    assert sp.program_key(renv) != sp.program_key(gt)
+    _, state, _ = sp.train(renv, runs["scfg"], [3, 3], frozen=[eye, 2 * eye])
+    norm, policy = state.training.normalizer_params, state.training.policy_params
+    assert rel_dist(sp.member(policy, 0), runs["solo"][3]["params"][1]) < RTOL
+    assert rel_dist(sp.member(policy, 1), sp.member(policy, 0)) < 1e-6
+    np.testing.assert_allclose(norm.mean[1], 2 * norm.mean[0], rtol=1e-6)
+
+
+def test_bad_member_lists_are_refused(tmp_path):
+    for args, msg in ((["seeds=[]"], "non-empty list"), (["seeds=3"], "non-empty list"),
+                      (["seeds=[0,0]"], "repeats"), (["seeds=[0,x]"], "not non-negative integers"),
+                      (["seed=1", "seeds=[0,1]"], "either seed= or seeds="),
+                      (["repr=xsrl", "repr.run_dir=[a,a]", "seeds=[0]"], "repeats")):
+        with pytest.raises(ConfigError, match=msg):
+            sp.configs(args)
+    with pytest.raises(ConfigError, match="sac.num_envs"):
+        sp.configs(["seeds=[0,1]", "sac.num_envs=0"])
+    cfgs = sp.configs(["seeds=[0,1]", "repr=ground_truth", f"run_dir={tmp_path}"])
+    assert [c["run_dir"] for c in cfgs] == [f"{tmp_path}/ground_truth_s0", f"{tmp_path}/ground_truth_s1"]
+    assert [c["seed"] for c in cfgs] == [0, 1]
+    with pytest.raises(ConfigError, match="distinct run_dir"):
+        sp.run([cfgs[0], dict(cfgs[0])])
