@@ -27,9 +27,10 @@ TINY = dict(num_timesteps=64, num_envs=4, grad_updates_per_step=2, batch_size=16
 CLI_TINY = ["preset=quick"] + [f"sac.{k}={v}" for k, v in TINY.items()]
 # Brax's train_sac runs its programs under pmap on one device, the population under jit(vmap) over members: XLA
 # compiles the two to different programs (batched matrix products, other fusions), whose float32 sums round in
-# another order (~1e-7 relative per operation). Over 16 SGD steps of Adam (which divides by sqrt(v) and so
-# amplifies small gradient differences) this grows to ~1e-5 of a leaf's scale; the bound leaves 100x room and is
-# still ~100x below the distance between two seeds' runs (checked below, so it cannot pass vacuously).
+# another order (~1e-7 relative per operation). The initial parameters and the first evaluation agree; each SGD
+# step (Adam divides by sqrt(v) and so amplifies small gradient differences) lets the deviation grow: after 60 SGD
+# steps of the quick preset the largest leaf deviation is 1.8e-3 of the leaf's scale (a hidden kernel of the
+# policy), after these 16 below RTOL. Two seeds' runs are > 30 RTOL apart (checked below: not vacuous).
 RTOL = 1e-3
 
 
@@ -113,6 +114,18 @@ def test_population_cli_writes_solo_run_dirs(runs, tmp_path):
         np.testing.assert_array_equal(policy(obs, jax.random.PRNGKey(0)), ref)
     tab = table4.table(found, reps=50)
     assert tab["cells"]["pendulum/ground truth"]["n"] == 2
+    # the solo transfer run of a member's config (Brax's train_sac) writes the same files and close numbers
+    from xsrl_jax import transfer
+
+    cfg, = sp.configs(["env=pendulum", "repr=ground_truth", "seeds=[3]", *CLI_TINY, f"run_dir={tmp_path}/solo",
+                       "tensorboard=false", "progress=false"])
+    solo = transfer.run(cfg)
+    pop = json.load(open(out / "ground_truth_s3" / "result.json"))
+    assert set(os.listdir(tmp_path / "solo" / "ground_truth_s3")) == set(os.listdir(out / "ground_truth_s3"))
+    assert set(solo) | {"population_size", "population_index"} == set(pop)
+    np.testing.assert_allclose(pop["final_score"], solo["final_score"], rtol=1e-4)
+    assert [r["env_steps"] for r in pop["curve"]] == [r["env_steps"] for r in solo["curve"]]
+    assert pop["gradient_steps"] == solo["gradient_steps"]
     # a finished population is not overwritten silently
     with pytest.raises(SystemExit) as e:
         sp.main(["env=pendulum", "repr=ground_truth", "seeds=[5,3]", *CLI_TINY, f"run_dir={out}"])
