@@ -403,7 +403,6 @@ def configs(overrides: list[str]) -> list[dict]:
     the product, each with its own ``run_dir``: the transfer config's default, or ``run_dir=...`` +
     ``/{repr}{tag}_s{seed}``."""
     from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
 
     from xsrl_jax import cli_config, config, transfer
 
