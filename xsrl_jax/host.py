@@ -11,13 +11,16 @@ the trainer, so a killed run resumes exactly.
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Callable
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from envs_bullet import adapter
-from xsrl_jax import xsrl
-from xsrl_jax.checkpoint import template
+from xsrl_jax import testsets, xsrl
+from xsrl_jax.checkpoint import CheckpointError, template
 
 HOST_ENVS = adapter.HOST_ENVS
 HostConfig = adapter.HostConfig
@@ -103,3 +106,47 @@ def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
         return xsrl.Carry(st, pixels, s, key), {"steps": stacked, "epoch": elogs}
 
     return epoch
+
+
+@dataclasses.dataclass(frozen=True)
+class HostPrograms:
+    """A host env's run as the trainer sees every env's (``xsrl_jax.train.Programs``): ``init(key)``,
+    ``template(key)`` (a restore target that starts no PyBullet env), ``epoch(carry)``, ``error(phi, omega, testset
+    arrays)``, ``testset`` (the JAX test set that evaluates it), ``max_devices`` (1), ``meta()`` (the PyBullet envs'
+    own state, saved beside each checkpoint), ``restored(carry, meta, run_dir)`` (their state set back, checked
+    against the saved observations) and ``close()``."""
+
+    venv: HostEnv
+    init: Callable
+    template: Callable
+    epoch: Callable
+    error: Callable
+    testset: tuple[str, dict]
+    name: str
+    max_devices: int = 1
+
+    def meta(self) -> dict:
+        return {"env_state": self.venv.vec.get_state()}
+
+    def restored(self, carry: xsrl.Carry, meta: dict, run_dir: str) -> None:
+        if "env_state" not in meta:
+            raise CheckpointError(f"checkpoint in {run_dir} has no host env state: cannot resume {self.name}")
+        obs = self.venv.vec.set_state(meta["env_state"])
+        if not np.array_equal(obs["pixels"], np.asarray(carry.env_state)):
+            raise CheckpointError(f"the PyBullet env state saved in {run_dir} does not reproduce the saved "
+                                  f"observations: refusing to resume")
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+def programs(env_cfg: dict, cfg: xsrl.XSRLConfig, seed: int) -> HostPrograms:
+    """The host env of ``env_cfg`` (agent i seeded ``seed + i + 1``) and its run's programs."""
+    henv = make(env_cfg["name"], cfg.num_envs, seed, dict(env_cfg.get("options") or {}))
+    spec = xsrl.Spec(n_stack=henv.config.n_stack, action_dim=henv.action_size, image_size=henv.config.image_size)
+    nets = xsrl.make_nets(cfg, spec)
+    return HostPrograms(
+        venv=henv, init=lambda key: init_carry(henv, cfg, spec, key),
+        template=lambda key: carry_template(cfg.num_envs, cfg, spec), epoch=make_epoch(henv, cfg, spec),
+        error=jax.jit(lambda phi, omega, ts: testsets.next_frame_error(nets, phi, omega, ts, spec.n_stack)),
+        testset=henv.testset, name=env_cfg["name"])

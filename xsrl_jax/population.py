@@ -200,7 +200,7 @@ class Member:
     def __init__(self, cfg: dict, algo_cfg, fingerprint: dict | None = None, error_cls=train.TrainingError):
         self.cfg, self.xcfg = cfg, algo_cfg
         self.run_dir = cfg["run_dir"]
-        if fingerprint is None:  # XSRL's (train._run)
+        if fingerprint is None:  # XSRL's (train.run)
             fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": int(cfg["num_envs"]),
                            "seed": int(cfg["seed"])}
         self.rd = runner.RunDir(cfg, fingerprint, error_cls)
@@ -317,7 +317,7 @@ def _xsrl_group(members: list[Member]) -> None:
     cfg0, xcfg0 = members[0].cfg, members[0].xcfg
     progs = train.programs(cfg0["env"], xcfg0)
     g = group_programs(cfg0["env"], xcfg0)
-    run_group(members, g, progs.init, lambda m: train.XSRLAlgorithm(m.cfg, m.xcfg, progs.venv, progs),
+    run_group(members, g, progs.init, lambda m: train.XSRLAlgorithm(m.cfg, m.xcfg, progs),
               hyper_arrays([m.xcfg for m in members]))
 
 

@@ -113,6 +113,11 @@ def env_names() -> list[str]:
     return envs_mjx.names() + list(host.HOST_ENVS)
 
 
+def on_host(name: str) -> bool:
+    """Whether env ``name`` steps on the host (PyBullet, ``envs_bullet.adapter``) rather than inside jit."""
+    return name in host.HOST_ENVS
+
+
 def make_env(env_cfg: dict, num_envs: int, seed: int = 0):
     """A ``VecEnv`` of a JAX env, or a :class:`xsrl_jax.host.HostEnv` (PyBullet; agent i seeded
     ``seed + i + 1`` as the original)."""
@@ -120,7 +125,7 @@ def make_env(env_cfg: dict, num_envs: int, seed: int = 0):
     if name not in env_names():
         raise ValueError(f"unknown env {name!r}; valid names: {env_names()}")
     options = dict(env_cfg.get("options") or {})
-    if name in host.HOST_ENVS:
+    if on_host(name):
         return host.make(name, num_envs, seed, options)
     return envs_mjx.make(name, mode="srl", num_envs=num_envs, check_actions=False, **options)
 
@@ -161,7 +166,7 @@ def load_xsrl(run_dir: str, epoch: int | None = None,
     num_envs = int(cfg["num_envs"])
     xcfg = algo_config(cfg["algo"], num_envs)
     options = dict(cfg["env"].get("options") or {})
-    if cfg["env"]["name"] in host.HOST_ENVS:  # maze_bullet: no PyBullet env is started to read its run
+    if on_host(cfg["env"]["name"]):  # maze_bullet: no PyBullet env is started to read its run
         hc = host.HostConfig()
         spec = xsrl.Spec(n_stack=hc.n_stack, action_dim=host.ACTION_SIZE, image_size=hc.image_size)
         target = host.carry_template(num_envs, xcfg, spec)

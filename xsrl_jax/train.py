@@ -46,9 +46,24 @@ class Programs:
     start: Callable
     epoch: Callable
     error: Callable
+    testset: tuple[str, dict]  # (env name, options) of the test set
+    max_devices: int | None = None  # any number: the agents split over them
 
     def init(self, key: jax.Array) -> xsrl.Carry:
         return self.start(*self.learner(key))
+
+    def template(self, key: jax.Array) -> xsrl.Carry:
+        """``init``'s carry as shapes, found by tracing (a restore target)."""
+        return template(self.init, key)
+
+    def meta(self) -> dict:
+        return {}  # the whole env state is in the carry
+
+    def restored(self, carry: xsrl.Carry, meta: dict, run_dir: str) -> None:
+        pass
+
+    def close(self) -> None:
+        pass  # cached for the next run of this config
 
 
 PROGRAMS_KEPT = 4  # configs whose programs a process keeps (compiled code of a few MB each on the CPU)
@@ -65,10 +80,9 @@ def programs(env_cfg: dict, xcfg: xsrl.XSRLConfig) -> Programs:
 @functools.lru_cache(maxsize=PROGRAMS_KEPT)
 def _programs(env_json: str, xcfg: xsrl.XSRLConfig) -> Programs:
     env_cfg = json.loads(env_json)
-    venv = runs.make_env(env_cfg, xcfg.num_envs)
-    if isinstance(venv, host.HostEnv):
-        venv.close()
+    if runs.on_host(env_cfg["name"]):
         raise ValueError(f"env {env_cfg['name']!r} steps on the host: it has no jitted programs")
+    venv = runs.make_env(env_cfg, xcfg.num_envs)
     spec = runs.spec_of(venv)
     nets = xsrl.make_nets(xcfg, spec)
     return Programs(
@@ -76,7 +90,16 @@ def _programs(env_json: str, xcfg: xsrl.XSRLConfig) -> Programs:
         learner=jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k)),
         start=jax.jit(lambda st, keys: xsrl.start_carry(venv, xcfg, spec, st, keys)),
         epoch=jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0),
-        error=jax.jit(lambda phi, omega, ts: testsets.next_frame_error(nets, phi, omega, ts, spec.n_stack)))
+        error=jax.jit(lambda phi, omega, ts: testsets.next_frame_error(nets, phi, omega, ts, spec.n_stack)),
+        testset=(env_cfg["name"], dict(env_cfg.get("options") or {})))
+
+
+def programs_for(env_cfg: dict, xcfg: xsrl.XSRLConfig, seed: int):
+    """A run's programs: a JAX env's (:func:`programs`, cached) or a host env's (``xsrl_jax.host.programs``, its
+    envs started for this seed); the trainer uses either through the same interface."""
+    if runs.on_host(env_cfg["name"]):
+        return host.programs(env_cfg, xcfg, seed)
+    return programs(env_cfg, xcfg)
 
 
 def run(cfg: dict) -> dict:
@@ -85,58 +108,39 @@ def run(cfg: dict) -> dict:
     cli_config.validate(cfg, None, cli_config.RULES["train"])  # types and ranges (ConfigError)
     num_envs = int(cfg["num_envs"])
     xcfg = runs.algo_config(cfg["algo"], num_envs)  # before any compile: bad keys fail here
-    if cfg["env"]["name"] in host.HOST_ENVS:
-        venv = runs.make_env(cfg["env"], num_envs, int(cfg["seed"]))
-        try:
-            return _run(cfg, xcfg, venv, None)
-        finally:
-            venv.close()
-    progs = programs(cfg["env"], xcfg)
-    return _run(cfg, xcfg, progs.venv, progs)
-
-
-def _run(cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None) -> dict:
-    fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": int(cfg["num_envs"]), "seed": int(cfg["seed"])}
-    run_dir = runner.RunDir(cfg, fingerprint, TrainingError)  # a refusal leaves the run dir as it was
+    progs = programs_for(cfg["env"], xcfg, int(cfg["seed"]))
     try:
-        if isinstance(venv, host.HostEnv) and str(cfg.get("devices", 1)) != "1":
-            raise ValueError(f"devices={cfg.get('devices')}: the host env {cfg['env']['name']!r} runs on one device")
-        algo = XSRLAlgorithm(cfg, xcfg, venv, progs)
-    except BaseException:
-        run_dir.close()
-        raise
-    return runner.run(cfg, algo, run_dir)
+        fingerprint = {"env": cfg["env"], "algo": cfg["algo"], "num_envs": num_envs, "seed": int(cfg["seed"])}
+        run_dir = runner.RunDir(cfg, fingerprint, TrainingError)  # a refusal leaves the run dir as it was
+        try:
+            algo = XSRLAlgorithm(cfg, xcfg, progs)
+        except BaseException:
+            run_dir.close()
+            raise
+        return runner.run(cfg, algo, run_dir)
+    finally:
+        progs.close()
 
 
 class XSRLAlgorithm(runner.Algorithm):
-    """XSRL for the runner: the programs of a JAX env (one or several devices) or the host env's epoch, the
-    epoch's scalars, the maze's exploration record, the discovery-policy video."""
+    """XSRL for the runner, on any env's programs (:class:`Programs` of a JAX env, on one or several devices, or
+    ``xsrl_jax.host.HostPrograms``: the same interface): the epoch's scalars, the maze's exploration record, the
+    discovery-policy video."""
 
     error = TrainingError
     loss_name = "next-frame loss"
     loss_key = "train/loss_next_obs"
     eval_name = "next_frame_error"
 
-    def __init__(self, cfg: dict, xcfg: xsrl.XSRLConfig, venv, progs: Programs | None):
-        self.cfg, self.xcfg, self.venv = cfg, xcfg, venv
+    def __init__(self, cfg: dict, xcfg: xsrl.XSRLConfig, progs):
+        self.cfg, self.xcfg, self.progs, self.venv = cfg, xcfg, progs, progs.venv
         self.num_envs = xcfg.num_envs
         self.steps_per_epoch = xcfg.epoch_steps
-        self.spec = spec = runs.spec_of(venv)
-        self.on_host = isinstance(venv, host.HostEnv)
-        if self.on_host:  # PyBullet steps on the host; the same jitted updates around it
-            self.epoch = host.make_epoch(venv, xcfg, spec)
-            self.init = lambda key: host.init_carry(venv, xcfg, spec, key)
-            # a resume restores the carry over a traced template and the PyBullet envs from the saved state
-            self.template = lambda key: host.carry_template(xcfg.num_envs, xcfg, spec)
-            ts_name, ts_options = venv.testset
-            error = jax.jit(lambda phi, omega, ts: testsets.next_frame_error(xsrl.make_nets(xcfg, spec), phi, omega,
-                                                                             ts, spec.n_stack))
-        else:
-            self._device_programs(progs)
-            ts_name, ts_options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
-            error = progs.error
+        self.spec = runs.spec_of(progs.venv)
+        self._device_programs(progs)
+        ts_name, ts_options = progs.testset
         testset = testsets.load_or_make_testset(ts_name, cfg.get("testset_dir", "runs/testsets"), ts_options)
-        self._error = testsets.bind_testset(error, testset)
+        self._error = testsets.bind_testset(progs.error, testset)
         self._testset_of = (ts_name, ts_options)
         self.end_detection = None  # envs with an exploration map: when an agent first crossed its end line (Figure 6)
 
@@ -144,11 +148,14 @@ class XSRLAlgorithm(runner.Algorithm):
         """A JAX env's init and epoch; with several devices the carry is split over them (agents) and the epoch
         all-reduces the gradients inside."""
         num_envs = self.xcfg.num_envs
+        if progs.max_devices is not None and str(self.cfg.get("devices", 1)) != str(progs.max_devices):
+            raise ValueError(f"devices={self.cfg.get('devices')}: env {self.cfg['env']['name']!r} runs on "
+                             f"{progs.max_devices} device(s)")
         devices = parallel.resolve_devices(self.cfg.get("devices", 1), num_envs)
         self.epoch = progs.epoch
         if len(devices) == 1:
-            self.init = lambda key: progs.init(key)
-            self.template = lambda key: template(progs.init, key)
+            self.init = progs.init
+            self.template = progs.template
             return
         mesh = parallel.make_mesh(devices)
 
@@ -174,14 +181,7 @@ class XSRLAlgorithm(runner.Algorithm):
 
     def restored(self, carry, meta: dict) -> None:
         self.end_detection = meta.get("end_detection")
-        if self.on_host:
-            if "env_state" not in meta:
-                raise CheckpointError(f"checkpoint in {self.cfg['run_dir']} has no host env state: cannot "
-                                      f"resume {self.cfg['env']['name']}")
-            obs = self.venv.vec.set_state(meta["env_state"])
-            if not np.array_equal(obs["pixels"], np.asarray(carry.env_state)):
-                raise CheckpointError(f"the PyBullet env state saved in {self.cfg['run_dir']} does not reproduce "
-                                      f"the saved observations: refusing to resume")
+        self.progs.restored(carry, meta, self.cfg["run_dir"])
 
     def after_epoch(self, run: runner.RunDir, carry, logs: dict, epoch: int, step: int) -> None:
         cfg, xcfg = self.cfg, self.xcfg
@@ -203,10 +203,7 @@ class XSRLAlgorithm(runner.Algorithm):
         return _reconstruction(carry, self.xcfg, self.spec)
 
     def meta(self) -> dict:
-        meta = {"end_detection": self.end_detection}
-        if self.on_host:
-            meta["env_state"] = self.venv.vec.get_state()
-        return meta
+        return {"end_detection": self.end_detection, **self.progs.meta()}
 
     def stop_reason(self) -> str | None:
         if self.end_detection is not None and self.cfg.get("stop_at_end", False):
