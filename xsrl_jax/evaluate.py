@@ -20,7 +20,7 @@ import numpy as np
 
 import envs_mjx
 from xsrl_jax import compile_cache, probes, rae, representations, runs, transfer, xsrl
-from xsrl_jax.testsets import (NOT_IN_TESTSET, TESTSET_SEED, _probe, _probeset_of, bind_testset,  # noqa: F401
+from xsrl_jax.testsets import (NOT_IN_TESTSET, TESTSET_SEED, bind_testset, probe_codes, probeset_of,  # noqa: F401
                                encoder_codes, epoch_probes, epoch_probes_encoder, jit_on_testset,
                                load_or_make_probeset, load_or_make_testset, make_testset, measure_names,
                                next_frame_error, probe_encoder, probe_xsrl, xsrl_states)
@@ -36,8 +36,8 @@ def probe_references(probeset: dict, env, state_dim: int, key: jax.Array | None 
     Z = np.stack([np.asarray(codes(rep.frozen, jnp.asarray(o))) for o in probeset["observations"]])
     R, n = probeset["measures"].shape[:2]
     t = np.tile(np.arange(n, dtype=np.float64), (R, 1))[..., None]
-    return {"random network": _probe(Z, probeset), "ground truth": _probe(probeset["measures"], probeset),
-            "open-loop": _probe(t, probeset)}
+    return {"random network": probe_codes(Z, probeset), "ground truth": probe_codes(probeset["measures"], probeset),
+            "open-loop": probe_codes(t, probeset)}
 
 
 def evaluate_run(run_dir: str, epoch: int | None = None) -> dict:
@@ -69,7 +69,7 @@ def _evaluate_xsrl(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, di
            "transitions": int(testset["actions"].shape[0] - 1), "testset": ts_name}
     pixel_env = envs_mjx.make(ts_name, mode="srl", check_actions=False, **ts_options)
     untrained = jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))[0].phi
-    ps = _probeset_of(cfg, ts_name, ts_options)
+    ps = probeset_of(cfg, ts_name, ts_options)
     reps = {transfer.LABELS.get(xcfg.algo, xcfg.algo): probe_xsrl(xcfg, spec, run.carry.xsrl.phi, ps),
             "untrained phi": probe_xsrl(xcfg, spec, untrained, ps), **probe_references(ps, pixel_env, xcfg.state_dim)}
     return out, reps
@@ -79,7 +79,7 @@ def _evaluate_rae(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, dic
     name, options = cfg["env"]["name"], dict(cfg["env"].get("options") or {})
     env = envs_mjx.make(name, mode="srl", check_actions=False, **options)
     loaded = rae.load_encoder(run_dir, env, epoch=epoch)
-    ps = _probeset_of(cfg, name, options)
+    ps = probeset_of(cfg, name, options)
     out = {"run_dir": run_dir, "epoch": loaded["epoch"], "testset": name}
     label = transfer.LABELS["rae_explor" if loaded["explor"] else "rae"]
     reps = {label: probe_encoder(loaded["encoder"], loaded["params"], ps),

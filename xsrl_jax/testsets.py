@@ -91,8 +91,8 @@ def load_or_make_testset(name: str, directory: str, options: dict | None = None,
 def load_or_make_probeset(name: str, directory: str, options: dict | None = None) -> dict[str, np.ndarray]:
     """The states the probes see: the test trajectory and, where the env's script starts from a random state
     (``env.offers.testset.probe_rollouts`` > 1: the pendulum's task-mode start), more trajectories of the script
-    from the next seeds, each a test-set file of its own. Stacked: ``observations: uint8[R, N+1, C, H, W]``, ``actions: [R, N, A]``,
-    ``measures: [R, N+1, D]``; ``env``."""
+    from the next seeds, each a test-set file of its own. Stacked: ``observations: uint8[R, N+1, C, H, W]``,
+    ``actions: [R, N, A]``, ``measures: [R, N+1, D]``; ``env``."""
     sets = [load_or_make_testset(name, directory, options, seed=TESTSET_SEED + r)
             for r in range(envs_mjx.offers(name).testset.probe_rollouts)]
     out = {k: np.stack([d[k] for d in sets]) for k in ("observations", "actions", "measures")}
@@ -176,7 +176,9 @@ def _codes_jit(encoder) -> Callable:
     return jax.jit(lambda params, obs: encoder_codes(encoder, params, obs))
 
 
-def _probe(Z: np.ndarray, probeset: dict) -> dict:
+def probe_codes(Z: np.ndarray, probeset: dict) -> dict:
+    """:func:`xsrl_jax.probes.probe` of codes ``Z[rollout, step, ...]`` against the probe set's ground truth, held out
+    by rollout where it has several (by blocks of steps otherwise)."""
     R, n = probeset["measures"].shape[:2]
     G = probeset["measures"].reshape(R * n, -1)
     return probes.probe(np.asarray(Z).reshape(R * n, -1), G, measure_names(probeset),
@@ -188,17 +190,18 @@ def probe_xsrl(cfg, spec, phi, probeset: dict) -> dict:
     (:func:`load_or_make_probeset`), phi run over each of its rollouts."""
     f = _xsrl_states_jit(cfg, spec)
     obs, acts = probeset["observations"], probeset["actions"]
-    return _probe(np.stack([np.asarray(f(phi, jnp.asarray(o), jnp.asarray(a))) for o, a in zip(obs, acts)]),
-                  probeset)
+    return probe_codes(np.stack([np.asarray(f(phi, jnp.asarray(o), jnp.asarray(a))) for o, a in zip(obs, acts)]),
+                       probeset)
 
 
 def probe_encoder(encoder, params, probeset: dict) -> dict:
     """:func:`xsrl_jax.probes.probe` of a feed-forward encoder's code on a probe set."""
     f = _codes_jit(encoder)
-    return _probe(np.stack([np.asarray(f(params, jnp.asarray(o))) for o in probeset["observations"]]), probeset)
+    return probe_codes(np.stack([np.asarray(f(params, jnp.asarray(o))) for o in probeset["observations"]]), probeset)
 
 
-def _probeset_of(cfg: dict, name: str, options: dict) -> dict:
+def probeset_of(cfg: dict, name: str, options: dict) -> dict:
+    """The probe set of test set ``name`` in the run config's ``testset_dir``."""
     return load_or_make_probeset(name, cfg.get("testset_dir", "runs/testsets"), options)
 
 
@@ -209,7 +212,7 @@ def epoch_probes(cfg: dict, epoch: int, xcfg, spec, phi, name: str, options: dic
     every = int(cfg.get("probe_every", 1) or 0)
     if not every or epoch % every:
         return {}
-    return probes.scalars(probe_xsrl(xcfg, spec, phi, _probeset_of(cfg, name, options)))
+    return probes.scalars(probe_xsrl(xcfg, spec, phi, probeset_of(cfg, name, options)))
 
 
 def epoch_probes_encoder(cfg: dict, epoch: int, encoder, params, name: str, options: dict) -> dict[str, float]:
@@ -217,6 +220,6 @@ def epoch_probes_encoder(cfg: dict, epoch: int, encoder, params, name: str, opti
     every = int(cfg.get("probe_every", 1) or 0)
     if not every or epoch % every:
         return {}
-    return probes.scalars(probe_encoder(encoder, params, _probeset_of(cfg, name, options)))
+    return probes.scalars(probe_encoder(encoder, params, probeset_of(cfg, name, options)))
 
 
