@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import time
 import uuid
 
 import pytest
@@ -55,3 +56,22 @@ def lowered_functions():
 def lowered():
     """:func:`lowered_functions` for a test: ``with lowered() as names: ...``."""
     return lowered_functions
+
+
+def wait_for_checkpoint(proc, run_dir, timeout: float = 900, poll: float = 0.2) -> None:
+    """Waits until the run in ``run_dir`` (a ``subprocess.Popen`` of a trainer CLI) has written its first checkpoint,
+    or has exited, or ``timeout`` seconds passed."""
+    from xsrl_jax.checkpoint import Checkpointer
+
+    ck = os.path.join(str(run_dir), "checkpoints")
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if os.path.exists(ck) and Checkpointer(ck).latest_step() is not None:
+            return
+        time.sleep(poll)
+
+
+@pytest.fixture
+def checkpoint_wait():
+    """:func:`wait_for_checkpoint` for a test."""
+    return wait_for_checkpoint

@@ -155,13 +155,8 @@ def _start(program, run_dir, args):
                             text=True)
 
 
-def _interrupt_after_first_checkpoint(proc, run_dir):
-    ck = run_dir / "checkpoints"
-    deadline = time.time() + 900
-    while time.time() < deadline and proc.poll() is None:
-        if ck.exists() and Checkpointer(str(ck)).latest_step() is not None:
-            break
-        time.sleep(0.2)
+def _interrupt_after_first_checkpoint(proc, run_dir, wait):
+    wait(proc, run_dir)
     assert proc.poll() is None, proc.communicate()[1][-3000:]
     t0 = time.time()
     proc.send_signal(signal.SIGINT)
@@ -169,11 +164,11 @@ def _interrupt_after_first_checkpoint(proc, run_dir):
     return time.time() - t0, err
 
 
-def test_ctrl_c_stops_at_once_keeps_the_last_epoch_and_resume_continues_bit_for_bit(trained, tmp_path):
+def test_ctrl_c_stops_at_once_keeps_the_last_epoch_and_resume_continues_bit_for_bit(trained, tmp_path, checkpoint_wait):
     full, _ = trained
     run_dir = tmp_path / "run"
     proc = _start("train", run_dir, SMALL + ["progress=false"])
-    waited, err = _interrupt_after_first_checkpoint(proc, run_dir)
+    waited, err = _interrupt_after_first_checkpoint(proc, run_dir, checkpoint_wait)
     assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
     assert waited < 20, waited  # not the end of the epoch in progress, nor of the run
     kept = Checkpointer(str(run_dir / "checkpoints")).latest_step()
@@ -190,10 +185,10 @@ def test_ctrl_c_stops_at_once_keeps_the_last_epoch_and_resume_continues_bit_for_
     assert b["loss_history"] == a["loss_history"] and b["test_next_frame_error"] == a["test_next_frame_error"]
 
 
-def test_rae_ctrl_c_and_resume_auto(tmp_path):
+def test_rae_ctrl_c_and_resume_auto(tmp_path, checkpoint_wait):
     run_dir = tmp_path / "rae"
     proc = _start("rae", run_dir, RAE_SMALL + ["max_epochs=3", "resume=auto"])
-    waited, err = _interrupt_after_first_checkpoint(proc, run_dir)
+    waited, err = _interrupt_after_first_checkpoint(proc, run_dir, checkpoint_wait)
     assert proc.returncode == 130 and "Traceback" not in err and "resume=true" in err, err[-3000:]
     kept = Checkpointer(str(run_dir / "checkpoints")).latest_step()
     p = _ok(_cli("rae", run_dir, RAE_SMALL + ["max_epochs=3", "resume=auto"]))  # auto: continues it

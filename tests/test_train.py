@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import jax
 import numpy as np
@@ -81,7 +80,7 @@ def _not_called(*args, **kwargs):
     raise AssertionError("the carry was built before the resume check")
 
 
-def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypatch, lowered):
+def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypatch, lowered, checkpoint_wait):
     full, killed = tmp_path / "full", tmp_path / "killed"
     summary = train.run(_config(full, SMALL + ["max_epochs=2"]))
     assert summary["epochs"] == 2
@@ -90,11 +89,7 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
            *SMALL, "max_epochs=4"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ck = killed / "checkpoints"
-    deadline = time.time() + 900
-    while time.time() < deadline and proc.poll() is None:
-        if ck.exists() and Checkpointer(str(ck)).latest_step() is not None:
-            break
-        time.sleep(0.5)
+    checkpoint_wait(proc, killed, poll=0.5)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert Checkpointer(str(ck)).latest_step() >= 1
