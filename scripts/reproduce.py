@@ -4,21 +4,23 @@
     python scripts/reproduce.py --envs pendulum maze --seeds 0 --quick --out /tmp/repro               # CPU smoke
 
 Per env, in this order (cheapest and most needed first), each job a CLI of this project in its own process:
-1. ``xsrl_jax.transfer repr=ground_truth`` (its policy is RAE-explor's expert on pendulum/cheetah; a Table 4 row);
+1. ``xsrl_jax.sac_population repr=ground_truth seeds=[...]`` (SAC of every seed as one population; seed 0's
+   policy is RAE-explor's expert on pendulum/cheetah; a Table 4 row);
 2. ``xsrl_jax.train algos=[xsrl] seeds=[...]`` (XSRL pretraining of every seed as one population, ``--srl-steps``
    budget, early stopping per member as the original);
 3. ``xsrl_jax.rae seeds=[...]`` and ``xsrl_jax.rae seeds=[...] rae.explor=true`` (the RAE baselines, same budget, one
    population each: RAE-explor waits for the ground-truth policy, so the two are separate processes);
-4. ``xsrl_jax.transfer`` on xsrl, rae, rae_explor, random_network, open_loop (and position on the pendulum);
+4. ``xsrl_jax.sac_population`` on xsrl, rae, rae_explor, random_network, open_loop (and position on the pendulum),
+   one population per representation over the seeds (seed s transfers the frozen phi of pretraining run s);
 5. maze only: ``scripts/figure6.py`` (XSRL vs MaxEnt vs random, with and without the distractor);
 then ``scripts/table4.py`` over everything, and ``--pack DIR`` copies the results without the checkpoints to DIR
 (the report's markdown/JSON/figures, Figure 6 and one tarball of every run's JSON).
 
 Resumable: a job whose result is on disk (``summary.json`` of every member for a pretraining population,
-``result.json`` for transfer) is not run again; a population leaves out its members that have a ``summary.json``; one
-cut by ``--time-limit`` (SIGTERM, then SIGKILL) continues from its members' last epoch checkpoints next time
-(``resume=true``); a cut SAC run starts over (Brax SAC keeps no checkpoint). Every job gets
-the time that is left, so a round ends on time and the next round picks up where it stopped.
+``result.json`` of every member for a SAC population) is not run again; a population leaves out its members that
+have theirs; one cut by ``--time-limit`` (SIGTERM, then SIGKILL) continues from its members' last epoch checkpoints
+next time (``resume=true``); a cut SAC population starts over (Brax SAC keeps no checkpoint). Every job gets the time
+that is left, so a round ends on time and the next round picks up where it stopped.
 """
 
 from __future__ import annotations
@@ -178,20 +180,23 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
     common = ["progress=false", f"testset_dir={os.path.join(out, 'testsets')}"]
     jobs = []
 
-    def transfer(repr_name: str, seed: int, run_dir: str | None = None, tag: str | None = None):
-        d = os.path.join(tr, env, f"{tag or repr_name}_s{seed}")
-        needs = [os.path.join(run_dir, "summary.json")] if run_dir else []
-        repr_arg = "rae" if repr_name == "rae_explor" else repr_name
-        cmd = [py, "-m", "xsrl_jax.transfer", f"env={env}", f"repr={repr_arg}", f"seed={seed}", f"run_dir={d}",
+    def transfer(repr_name: str, srl_family: str | None = None):
+        """SAC on one representation over every seed as one population (``xsrl_jax.sac_population``); members
+        whose result.json exists are left out. ``srl_family``: seed s transfers the phi of that family's run s."""
+        tag = srl_family or repr_name
+        dirs = {seed: os.path.join(tr, env, f"{tag}_s{seed}") for seed in seeds}
+        todo = [s for s in seeds if not os.path.exists(os.path.join(dirs[s], "result.json"))] or seeds
+        cmd = [py, "-m", "xsrl_jax.sac_population", f"env={env}", f"repr={'rae' if tag == 'rae_explor' else tag}",
+               f"seeds=[{','.join(map(str, todo))}]", f"run_dir={os.path.join(tr, env, tag + '_s{seed}')}",
                "progress=false", *tr_q, *sac_budget]
-        if run_dir:
-            cmd.append(f"repr.run_dir={run_dir}")
-        jobs.append((f"{env}/transfer/{tag or repr_name}_s{seed}", cmd, os.path.join(d, "result.json"), needs))
-        return d
+        needs = []
+        if srl_family:
+            cmd.append(f"repr.run_dir={os.path.join(srl, f'{env}_{srl_family}_s' + '{seed}')}")
+            needs = [os.path.join(srl, f"{env}_{srl_family}_s{s}", "summary.json") for s in todo]
+        jobs.append((f"{env}/transfer/{tag}", cmd, [os.path.join(dirs[s], "result.json") for s in todo], needs))
 
     gt_dir = os.path.join(tr, env, f"ground_truth_s{seeds[0]}")
-    for seed in seeds:  # 1. the ground-truth policy first: RAE-explor's expert needs it
-        transfer("ground_truth", seed)
+    transfer("ground_truth")  # 1. the ground-truth policy first: RAE-explor's expert needs it
     # 2. XSRL, 3. RAE and RAE-explor: one population process each (every seed in one vmapped program); a member
     # whose summary.json exists is left out, and the population continues its members' checkpoints
     for family in ("xsrl", "rae", "rae_explor"):
@@ -211,14 +216,9 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
                 cmd.append(f"rae.explor_policy={gt_dir}")
                 needs.append(os.path.join(gt_dir, "result.json"))
         jobs.append((f"{env}/{family}", cmd, [os.path.join(dirs[s], "summary.json") for s in todo], needs))
-    for seed in seeds:  # 4. SAC on every other representation
-        for r in TRANSFER_REPRS[env]:
-            if r == "ground_truth":
-                continue
-            if r in ("xsrl", "rae", "rae_explor"):
-                transfer(r, seed, os.path.join(srl, f"{env}_{r}_s{seed}"), tag=r)
-            else:
-                transfer(r, seed)
+    for r in TRANSFER_REPRS[env]:  # 4. SAC on every other representation, one population each
+        if r != "ground_truth":
+            transfer(r, r if r in ("xsrl", "rae", "rae_explor") else None)
     if env == "maze" and not args.no_figure6:  # 5. Figure 6
         fig = os.path.join(out, "figure6")
         cmd = [py, os.path.join(HERE, "figure6.py"), "--seeds", *map(str, seeds), "--out", fig,

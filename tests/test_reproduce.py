@@ -25,32 +25,38 @@ def test_jobs_order_and_dependencies(tmp_path):
     jobs = reproduce.jobs_for("pendulum", [0, 1, 2], _args(tmp_path, srl_steps=4096, sac_steps=1000))
     names = [j[0] for j in jobs]
     # the ground-truth policies come first (RAE-explor's expert), then XSRL, RAE(-explor), then the other transfers
-    assert names[:3] == [f"pendulum/transfer/ground_truth_s{s}" for s in range(3)]
-    # one population process per algorithm family, every seed in it
-    assert [n for n in names if "/transfer/" not in n] == ["pendulum/xsrl", "pendulum/rae", "pendulum/rae_explor"]
-    assert names.index("pendulum/xsrl") < names.index("pendulum/transfer/xsrl_s0")
-    assert names.index("pendulum/rae_explor") < names.index("pendulum/transfer/rae_explor_s1")
+    assert names[:4] == ["pendulum/transfer/ground_truth", "pendulum/xsrl", "pendulum/rae", "pendulum/rae_explor"]
+    # one population process per algorithm family and per representation, every seed in it
+    assert len(names) == 4 + len(reproduce.TRANSFER_REPRS["pendulum"]) - 1
     cmd = dict((j[0], j[1]) for j in jobs)
     done = dict((j[0], j[2]) for j in jobs)
+    needs = dict((j[0], j[3]) for j in jobs)
     srl = os.path.join(str(tmp_path / "repro"), "srl")
+    tr = os.path.join(str(tmp_path / "repro"), "transfer", "pendulum")
     for fam in ("xsrl", "rae", "rae_explor"):
         assert "seeds=[0,1,2]" in cmd[f"pendulum/{fam}"] and "resume=false" in cmd[f"pendulum/{fam}"]
         assert f"run_dir={os.path.join(srl, '{env}_{algo}_s{seed}')}" in cmd[f"pendulum/{fam}"]
         assert done[f"pendulum/{fam}"] == [os.path.join(srl, f"pendulum_{fam}_s{s}", "summary.json") for s in range(3)]
+        # SAC on the family's phi: seed s on pretraining run s, once every member's summary is there
+        t = cmd[f"pendulum/transfer/{fam}"]
+        assert t[2] == "xsrl_jax.sac_population" and "seeds=[0,1,2]" in t
+        assert f"repr.run_dir={os.path.join(srl, f'pendulum_{fam}_s' + '{seed}')}" in t
+        assert f"run_dir={os.path.join(tr, fam + '_s{seed}')}" in t
+        assert needs[f"pendulum/transfer/{fam}"] == done[f"pendulum/{fam}"]
+        assert done[f"pendulum/transfer/{fam}"] == [os.path.join(tr, f"{fam}_s{s}", "result.json") for s in range(3)]
+    assert "repr=rae" in cmd["pendulum/transfer/rae_explor"] and "repr=xsrl" in cmd["pendulum/transfer/xsrl"]
     assert "algos=[xsrl]" in cmd["pendulum/xsrl"] and cmd["pendulum/rae"][2] == "xsrl_jax.rae"
     explor = cmd["pendulum/rae_explor"]
     assert "rae.explor=true" in explor and "rae.explor=true" not in cmd["pendulum/rae"]
     assert any(c.startswith("rae.explor_policy=") and c.endswith("ground_truth_s0") for c in explor)
+    assert needs["pendulum/rae_explor"] == [os.path.join(tr, "ground_truth_s0", "result.json")]
+    assert needs["pendulum/rae_explor"][0] in done["pendulum/transfer/ground_truth"]
     assert "max_steps=4096" in cmd["pendulum/xsrl"] and "preset=quick" in cmd["pendulum/xsrl"]
-    assert "sac.num_timesteps=1000" in cmd["pendulum/transfer/position_s0"]
-    t = dict((j[0], j) for j in jobs)["pendulum/transfer/rae_explor_s0"]
-    assert "repr=rae" in t[1] and any(c.endswith(os.path.join("srl", "pendulum_rae_explor_s0")) for c in t[1])
-    assert t[3] == [os.path.join(srl, "pendulum_rae_explor_s0", "summary.json")]  # written by pendulum/rae_explor
+    assert "sac.num_timesteps=1000" in cmd["pendulum/transfer/position"] and not needs["pendulum/transfer/position"]
     # every pendulum representation of Table 4 is there, the maze has no 'position' but has Figure 6
-    assert {n.split("/")[-1] for n in names if "/transfer/" in n} >= {
-        f"{r}_s0" for r in reproduce.TRANSFER_REPRS["pendulum"]}
+    assert {n.split("/")[-1] for n in names if "/transfer/" in n} == set(reproduce.TRANSFER_REPRS["pendulum"])
     maze = [j[0] for j in reproduce.jobs_for("maze", [0], _args(tmp_path))]
-    assert "maze/figure6" in maze and "maze/transfer/position_s0" not in maze
+    assert "maze/figure6" in maze and "maze/transfer/position" not in maze
     explor_maze = dict((j[0], j[1]) for j in reproduce.jobs_for("maze", [0], _args(tmp_path)))["maze/rae_explor"]
     assert not any(c.startswith("rae.explor_policy=") for c in explor_maze)  # maze: random resets, no expert
     # a finished member is left out of the next round's population, a cut one resumes; all finished: done
@@ -69,6 +75,11 @@ def test_jobs_order_and_dependencies(tmp_path):
     st = reproduce.run_jobs([dict((j[0], j) for j in reproduce.jobs_for("pendulum", [0, 1], _args(tmp_path)))[
         "pendulum/xsrl"]], reproduce.Clock(0), [], 0)
     assert st == {"pendulum/xsrl": "done"}  # every member has its summary: not run again
+    # the same for a SAC population: seed 0's result is there, seed 1 runs alone
+    (tmp_path / "repro" / "transfer" / "pendulum" / "open_loop_s0").mkdir(parents=True)
+    (tmp_path / "repro" / "transfer" / "pendulum" / "open_loop_s0" / "result.json").write_text("{}")
+    ol = dict((j[0], j) for j in reproduce.jobs_for("pendulum", [0, 1], _args(tmp_path)))["pendulum/transfer/open_loop"]
+    assert "seeds=[1]" in ol[1] and ol[2] == [os.path.join(tr, "open_loop_s1", "result.json")]
 
 
 def test_run_job_skips_done_and_cuts_on_time(tmp_path):

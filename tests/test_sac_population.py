@@ -168,5 +168,12 @@ def test_bad_member_lists_are_refused(tmp_path):
     cfgs = sp.configs(["seeds=[0,1]", "repr=ground_truth", f"run_dir={tmp_path}"])
     assert [c["run_dir"] for c in cfgs] == [f"{tmp_path}/ground_truth_s0", f"{tmp_path}/ground_truth_s1"]
     assert [c["seed"] for c in cfgs] == [0, 1]
+    # templates pair seed s with run s (a zip, not the product) and name each member's directory
+    zipped = sp.configs(["seeds=[0,1]", "repr=xsrl", f"repr.run_dir={tmp_path}/srl_s{{seed}}",
+                         f"run_dir={tmp_path}/tr/xsrl_s{{seed}}"])
+    assert [(c["seed"], c["repr"]["run_dir"], c["run_dir"]) for c in zipped] == [
+        (s, f"{tmp_path}/srl_s{s}", f"{tmp_path}/tr/xsrl_s{s}") for s in (0, 1)]
+    with pytest.raises(ConfigError, match="per-seed template: give seeds"):
+        sp.configs(["repr=xsrl", f"repr.run_dir={tmp_path}/srl_s{{seed}}"])
     with pytest.raises(ConfigError, match="distinct run_dir"):
         sp.run([cfgs[0], dict(cfgs[0])])

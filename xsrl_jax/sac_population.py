@@ -401,7 +401,9 @@ def configs(overrides: list[str]) -> list[dict]:
     """The member configs of ``python -m xsrl_jax.sac_population seeds=[0,1,...] [repr.run_dir=[a,b,...]] key=value
     ...``: the resolved ``xsrl_jax.transfer`` config (its ``conf_transfer/``) of every (representation run, seed) of
     the product, each with its own ``run_dir``: the transfer config's default, or ``run_dir=...`` +
-    ``/{repr}{tag}_s{seed}``."""
+    ``/{repr}{tag}_s{seed}``. Templates pair seeds with runs: ``repr.run_dir=runs/xsrl_s{seed}`` gives seed s the
+    representation of run s (not the product), ``run_dir=out/rae_explor_s{seed}`` names each member's directory
+    (``{repr}`` is the representation's name and tag)."""
     from hydra import compose, initialize_config_module
 
     from xsrl_jax import cli_config, config, transfer
@@ -423,12 +425,19 @@ def configs(overrides: list[str]) -> list[dict]:
         raise ConfigError("pass either seed= or seeds=, not both")
     run_dir = next((o.partition("=")[2] for o in rest if o.startswith("run_dir=")), None)
     rest = [o for o in rest if not o.startswith("run_dir=")]
+    per_seed = next((o.partition("=")[2] for o in rest if o.startswith("repr.run_dir=") and "{seed}" in o), None)
+    if per_seed is not None:  # repr.run_dir=runs/{seed}: seed s transfers the representation of run s (a zip)
+        rest = [o for o in rest if not o.startswith("repr.run_dir=")]
+        if "seeds" not in lists:
+            raise ConfigError(f"repr.run_dir={per_seed} is a per-seed template: give seeds=[...] with it")
+        lists["repr.run_dir"] = [None]
     config.register()
     transfer.register_resolvers()
     out = []
     with initialize_config_module("xsrl_jax.conf_transfer", version_base="1.3"):
         for rd in lists.get("repr.run_dir", [None]):
             for seed in lists.get("seeds", [None]):
+                rd = per_seed.replace("{seed}", seed) if per_seed is not None else rd
                 extra = ([f"repr.run_dir={rd}"] if rd else []) + ([f"seed={seed}"] if seed is not None else [])
                 try:
                     cfg = cli_config.resolve(compose("config", overrides=rest + extra))
@@ -437,8 +446,9 @@ def configs(overrides: list[str]) -> list[dict]:
                 cli_config.validate(cfg, None, cli_config.RULES["transfer"])
                 cli_config.check_transfer(cfg)
                 if run_dir:
-                    cfg["run_dir"] = os.path.join(run_dir, f"{cfg['repr']['name']}{cfg['repr'].get('tag', '')}"
-                                                           f"_s{cfg['seed']}")
+                    name = f"{cfg['repr']['name']}{cfg['repr'].get('tag', '')}"
+                    cfg["run_dir"] = (run_dir.replace("{seed}", str(cfg["seed"])).replace("{repr}", name)
+                                      if "{seed}" in run_dir else os.path.join(run_dir, f"{name}_s{cfg['seed']}"))
                 out.append(cfg)
     return out
 
