@@ -190,8 +190,9 @@ def _bullet_one_step(env, qpos, qvel, action):
 
 
 def test_pendulum_one_step_agreement():
-    shipped = envs_mjx.make("pendulum")  # PyBullet's link damping and hard limits (the default)
-    plain = envs_mjx.make("pendulum", link_damping=0.0, joint_limits="mujoco")
+    # physics and reward only (no frames to render): PyBullet's link damping and hard limits (the default) and not
+    shipped = envs_mjx.make("pendulum", pixels=False)
+    plain = envs_mjx.make("pendulum", pixels=False, link_damping=0.0, joint_limits="mujoco")
     original = torque.TorqueBulletEnv("pendulum", render=False)
     undamped = torque.TorqueBulletEnv("pendulum", render=False, link_damping=0.0)
     for (qpos, qvel), a in zip(STATES, ([0.7], [-0.4], [1.0])):

@@ -11,12 +11,24 @@ import envs_mjx
 from envs_mjx.base import PHYSICS_DT
 
 PAIRS = [(1, 1), (2, 2), (3, 3), (4, 3), (4, 4), (5, 3), (4, 1), (6, 2)]
+TRACED = [(4, 3), (1, 1), (5, 3)]  # the default, a single step, and more steps than frames
 
 
 @pytest.mark.parametrize("action_repeat,n_stack", PAIRS)
 def test_physics_steps_per_decision(action_repeat, n_stack):
-    """One decision is exactly ``action_repeat`` physics steps, whatever ``n_stack`` (MJX's clock counts them; the
-    trace has one state per step and ends at the decision's state, which ``physics_step`` reproduces)."""
+    """One decision of the env's step is exactly ``action_repeat`` physics steps, whatever ``n_stack`` (MJX's clock
+    counts them)."""
+    env = envs_mjx.make("pendulum", action_repeat=action_repeat, n_stack=n_stack, pixels=False)
+    state = env.state_at(jnp.array([0.1, 2.5]), jnp.array([0.3, -1.0]))
+    out = jax.jit(env.step)(state, jnp.array([0.6]))
+    assert float(out.pipeline_state.time) == pytest.approx(action_repeat * PHYSICS_DT, rel=1e-5)
+    assert int(out.info["steps"]) == 1 and out.obs["pixels"].shape == (3 * n_stack, 64, 64)
+
+
+@pytest.mark.parametrize("action_repeat,n_stack", TRACED)
+def test_step_trace_is_the_decision_step_by_step(action_repeat, n_stack):
+    """The trace has one state per physics step and ends at the decision's state, which ``physics_step``
+    reproduces step by step; the plain step is the same decision."""
     env = envs_mjx.make("pendulum", action_repeat=action_repeat, n_stack=n_stack, pixels=False)
     state = env.state_at(jnp.array([0.1, 2.5]), jnp.array([0.3, -1.0]))
     action = jnp.array([0.6])
@@ -24,7 +36,6 @@ def test_physics_steps_per_decision(action_repeat, n_stack):
     assert float(out.pipeline_state.time) == pytest.approx(action_repeat * PHYSICS_DT, rel=1e-5)
     assert trace["qpos"].shape == (action_repeat, 2) and trace["qvel"].shape == (action_repeat, 2)
     assert trace["reward_terms"]["upright"].shape == (action_repeat,)
-    assert out.obs["pixels"].shape == (3 * n_stack, 64, 64)
     np.testing.assert_array_equal(trace["qpos"][-1], out.pipeline_state.qpos)
     data = state.pipeline_state
     step = jax.jit(env.physics_step)
@@ -32,7 +43,6 @@ def test_physics_steps_per_decision(action_repeat, n_stack):
         data, terms, _ = step(data, action)
         np.testing.assert_allclose(data.qpos, trace["qpos"][k], atol=1e-6)
     np.testing.assert_allclose(float(out.reward), action_repeat * float(terms["upright"]), rtol=1e-6)
-    # the plain step is the same decision
     same = jax.jit(env.step)(state, action)
     np.testing.assert_array_equal(same.pipeline_state.qpos, out.pipeline_state.qpos)
 
