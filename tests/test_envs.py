@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 
 import jax
@@ -33,14 +34,22 @@ class Compiled:
     vec_step: callable
 
 
+@functools.cache
+def vec_programs(name: str):
+    """Env ``name`` (srl mode, with its frames) as a VecEnv of B agents with short staggered horizons, and its
+    jitted reset and step: built once per module, for the pixel tests and the contract tests alike (the
+    cheetah's vectorised step alone takes minutes of CPU to compile)."""
+    vec = envs_mjx.make(name, num_envs=B, srl_horizon=3, srl_stagger=2)
+    return vec, jax.jit(vec.reset), jax.jit(vec.step)
+
+
 @pytest.fixture(scope="module", params=NAMES)
 def c(request) -> Compiled:
     name = request.param
     env = envs_mjx.make(name)
     task = envs_mjx.make(name, mode="task")
-    vec = envs_mjx.make(name, num_envs=B, srl_horizon=3, srl_stagger=2)
     return Compiled(name, env, jax.jit(env.reset), jax.jit(env.step), task, jax.jit(jax.vmap(task.reset)),
-                    jax.jit(jax.vmap(task.step)), vec, jax.jit(vec.reset), jax.jit(vec.step))
+                    jax.jit(jax.vmap(task.step)), *vec_programs(name))
 
 
 def test_names_lists_both_envs():
@@ -245,12 +254,12 @@ ALL = envs_mjx.names()
 
 @pytest.fixture(scope="module", params=ALL)
 def bare(request):
-    """Env ``name`` without rendering (frames are zeros: the contract and the declarations, not the pixels), two
-    agents with short staggered horizons; its jitted reset, step and batched bump test."""
+    """Env ``name`` with two agents of short staggered horizons (:func:`vec_programs`: the pixel tests' programs);
+    its jitted reset, step and batched bump test."""
     name = request.param
-    vec = envs_mjx.make(name, num_envs=B, pixels=False, srl_horizon=3, srl_stagger=2)
+    vec, reset, step = vec_programs(name)
     bump = None if vec.offers.bump is None else jax.jit(vec.offers.bump)
-    return name, vec, jax.jit(vec.reset), jax.jit(vec.step), bump
+    return name, vec, reset, step, bump
 
 
 def test_registry_lists_every_env_and_names_them_back():

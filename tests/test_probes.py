@@ -158,7 +158,7 @@ def test_table4_reports_the_probes_next_to_the_sac_scores(tmp_path):
 
 # ------------------------------------------------------------------------------------- the learning test (CPU)
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
-LEARN_EPOCHS = 4
+LEARN_EPOCHS = 2
 MARGIN_UNTRAINED = 0.04
 LEARN = ["preset=quick", f"max_epochs={LEARN_EPOCHS}", "video_every=0", "recon_every=0", "tensorboard=false",
          "progress=false", "early_stopping.enabled=false"]
@@ -206,14 +206,14 @@ def test_evaluate_prints_and_writes_the_probes_of_a_run(learned):
 
 @pytest.mark.slow
 def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
-    """The learning test: 4 epochs of the quick preset on the pendulum (4 agents, 1,024 steps; about 3 minutes on
-    an unloaded 2-core CPU, the epoch program shared with the quick-preset smoke tests through the compilation
-    cache) and XSRL's state's probe R^2 beats that of the same run's untrained phi by MARGIN_UNTRAINED.
+    """The learning test: 2 epochs of the quick preset on the pendulum (4 agents, 512 steps; the epoch program
+    shared with the quick-preset smoke tests through the compilation cache) and XSRL's state's probe R^2 beats that
+    of the same run's untrained phi by MARGIN_UNTRAINED.
 
     Measured on the pendulum's default dynamics (PyBullet's link damping and hard limits), probe R^2 of the trained
     state after epochs 1..4 against the untrained phi of the seed: seed 0: 0.275 0.302 0.293 0.320 (untrained
     0.182); after epoch 1 (the same configuration trained as a population): seed 0 0.274, seed 1 0.274 (untrained
-    0.202), seed 2 0.264 (untrained 0.178). Trained minus untrained: 0.138 after epoch 4 (seed 0), 0.092, 0.072,
+    0.202), seed 2 0.264 (untrained 0.178). Trained minus untrained: 0.120 after epoch 2 (seed 0), 0.092, 0.072,
     0.086 after epoch 1; the margin is about half the smallest.
 
     Not asserted, because it does not hold at this scale: beating a random network (alpha's architecture, frozen
