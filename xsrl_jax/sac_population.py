@@ -426,30 +426,32 @@ def configs(overrides: list[str]) -> list[dict]:
     run_dir = next((o.partition("=")[2] for o in rest if o.startswith("run_dir=")), None)
     rest = [o for o in rest if not o.startswith("run_dir=")]
     per_seed = next((o.partition("=")[2] for o in rest if o.startswith("repr.run_dir=") and "{seed}" in o), None)
+    seeds = lists.get("seeds", [None])
     if per_seed is not None:  # repr.run_dir=runs/{seed}: seed s transfers the representation of run s (a zip)
         rest = [o for o in rest if not o.startswith("repr.run_dir=")]
         if "seeds" not in lists:
             raise ConfigError(f"repr.run_dir={per_seed} is a per-seed template: give seeds=[...] with it")
-        lists["repr.run_dir"] = [None]
+        members = [(per_seed.replace("{seed}", seed), seed) for seed in seeds]
+    else:  # the product of the representation runs and the seeds
+        members = [(rd, seed) for rd in lists.get("repr.run_dir", [None]) for seed in seeds]
+    template = run_dir is not None and any(f in run_dir for f in ("{seed}", "{repr}"))
     config.register()
     transfer.register_resolvers()
     out = []
     with initialize_config_module("xsrl_jax.conf_transfer", version_base="1.3"):
-        for rd in lists.get("repr.run_dir", [None]):
-            for seed in lists.get("seeds", [None]):
-                rd = per_seed.replace("{seed}", seed) if per_seed is not None else rd
-                extra = ([f"repr.run_dir={rd}"] if rd else []) + ([f"seed={seed}"] if seed is not None else [])
-                try:
-                    cfg = cli_config.resolve(compose("config", overrides=rest + extra))
-                except Exception as e:  # noqa: BLE001 - Hydra's override and composition errors
-                    raise cli_config.ConfigError(" ".join(str(e).split())) from None
-                cli_config.validate(cfg, None, cli_config.RULES["transfer"])
-                cli_config.check_transfer(cfg)
-                if run_dir:
-                    name = f"{cfg['repr']['name']}{cfg['repr'].get('tag', '')}"
-                    cfg["run_dir"] = (run_dir.replace("{seed}", str(cfg["seed"])).replace("{repr}", name)
-                                      if "{seed}" in run_dir else os.path.join(run_dir, f"{name}_s{cfg['seed']}"))
-                out.append(cfg)
+        for rd, seed in members:
+            extra = ([f"repr.run_dir={rd}"] if rd else []) + ([f"seed={seed}"] if seed is not None else [])
+            try:
+                cfg = cli_config.resolve(compose("config", overrides=rest + extra))
+            except Exception as e:  # noqa: BLE001 - Hydra's override and composition errors
+                raise cli_config.ConfigError(" ".join(str(e).split())) from None
+            cli_config.validate(cfg, None, cli_config.RULES["transfer"])
+            cli_config.check_transfer(cfg)
+            if run_dir:
+                name = f"{cfg['repr']['name']}{cfg['repr'].get('tag', '')}"
+                cfg["run_dir"] = (run_dir.replace("{seed}", str(cfg["seed"])).replace("{repr}", name) if template
+                                  else os.path.join(run_dir, f"{name}_s{cfg['seed']}"))
+            out.append(cfg)
     return out
 
 
