@@ -38,7 +38,9 @@ from xsrl_jax import networks, population, xsrl
 PRECISIONS = ["default", "float32", "tensorfloat32", "bfloat16"]
 
 
-def bench(name: str, batch: int, steps: int, repeats: int, impl: str, members=(), freeze: str = "where") -> dict:
+def bench(name: str, batch: int, steps: int, repeats: int, impl: str, members=(), freeze: str = "where",
+          report=lambda partial: None) -> dict:
+    """One row; ``report`` gets the row so far after the solo rates and after each population size."""
     venv = envs_mjx.make(name, num_envs=batch, check_actions=False)
     cfg = xsrl.XSRLConfig(num_envs=batch, impl=impl, pi_batch_size=max(128, batch // 2))
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size)
@@ -87,9 +89,13 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str, members=()
             "train_ms": 1e3 * t_train / steps, "env_ms": 1e3 * t_env / steps, "nets_ms": 1e3 * t_nets / steps,
             "pi_sampling": cfg.pi_sampling, "pi_update": cfg.pi_update,
             "impl": networks.resolve_impl(impl), "init_first_call_s": init_s, **first}
+    report(out)
     if members:
-        out["population"] = [bench_population(name, batch, venv, cfg, spec, step, steps, repeats, m, freeze, t_train)
-                             for m in members]
+        out["population"] = []
+        for m in members:
+            out["population"].append(bench_population(name, batch, venv, cfg, spec, step, steps, repeats, m, freeze,
+                                                       t_train))
+            report(out)
     return out
 
 
@@ -155,7 +161,11 @@ def main() -> None:
     rows = []
     for name in args.envs:
         for batch in args.batch:
-            r = bench(name, batch, args.steps, args.repeats, args.impl, args.members, args.freeze)
+            def report(partial):  # a run cut by a time limit keeps what it measured
+                if args.json:
+                    benchutil.write_json(args.json, {"meta": meta, "rows": rows + [{"env": name, "batch": batch,
+                                                                                      **partial}]})
+            r = bench(name, batch, args.steps, args.repeats, args.impl, args.members, args.freeze, report)
             rows.append({"env": name, "batch": batch, **r})
             print(f"{name:9s} {batch:5d} {r['train_ms']:9.1f} {r['env_ms']:8.1f} {r['nets_ms']:8.1f} "
                   f"{r['train_ms'] / r['env_ms']:9.2f} {r['train_steps_per_s']:13.1f} "
@@ -163,8 +173,6 @@ def main() -> None:
             for p in r.get("population", []):
                 print(f"{'':9s} {'':5s} M={p['members']:<4d} {p['ms_per_step']:9.1f} ms/step, population steps/s "
                       f"{p['population_steps_per_s']:9.1f}, time vs solo {p['vs_solo_time']:5.2f}x", flush=True)
-            if args.json:  # after every row: a run cut by a time limit keeps what it measured
-                benchutil.write_json(args.json, {"meta": meta, "rows": rows})
 
 
 if __name__ == "__main__":

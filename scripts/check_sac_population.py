@@ -96,6 +96,9 @@ def bench(args) -> dict:
                "member_gradient_steps_per_s": n * progs.steps.training_steps_per_epoch * 16 / t_epoch}
         out.append(row)
         print(row, flush=True)
+        if args.json:  # after every row: a run cut by a time limit keeps what it measured
+            with open(args.json, "w") as f:
+                json.dump({"config": repr(scfg), "rows": out, "partial": True}, f, indent=1)
     base = out[0]["epoch_s"]
     for r in out:
         r["epoch_time_vs_first"] = r["epoch_s"] / base
