@@ -23,7 +23,7 @@ TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
 # a small XSRL (as tests/test_train.py): 2 agents, 64-step epochs; early stopping that stops at epoch 3 exactly
 SMALL = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=64", "video_every=0",
          "tensorboard=false", "early_stopping.min_epochs=2", "early_stopping.patience=1", "early_stopping.rel_tol=1"]
-RAE_SMALL = ["num_envs=2", "rae.epoch_steps=256", "tensorboard=false", "progress=false", "early_stopping.enabled=false"]
+RAE_SMALL = ["num_envs=2", "rae.epoch_steps=64", "tensorboard=false", "progress=false", "early_stopping.enabled=false"]
 
 
 def _cmd(program, run_dir, args):

@@ -75,7 +75,7 @@ def test_cheetah_reward_terms_and_contacts():
     assert prog[0] == 0.0 and np.all(prog[1:] != 0)
     assert float(out.info["score"]) == pytest.approx(prog.sum(), rel=1e-6)
     fresh = envs_mjx.make("cheetah", pixels=False, late_progress=False)
-    _, tr = jax.jit(fresh.step_trace)(fresh.reset(jax.random.PRNGKey(0)), action)
+    _, tr = jax.jit(fresh.step_trace)(jax.jit(fresh.reset)(jax.random.PRNGKey(0)), action)
     np.testing.assert_allclose(prog[1:], np.asarray(tr["reward_terms"]["progress"])[:-1], rtol=0, atol=1e-6)
     assert out.info["feet_contact"].shape == (2,)
     assert float(np.asarray(out.info["feet_contact"]).sum()) == 0  # still in the air after one decision
