@@ -2,6 +2,7 @@
 
     python scripts/bench_networks.py                       # B=32, n_stack=3, S=20, A=6; impl lax, fast, auto
     python scripts/bench_networks.py --impls fast --layers # also time every conv layer alone (fwd and fwd+bwd)
+    python scripts/bench_networks.py --layers --skip-steps --batch 8 --members 2   # the layers under vmap (members)
 
 Step = loss and grads of sum_pixels (sigmoid(omega(gamma(cat(alpha(o_t), beta(cat(s_t, a_t)))))) - o_next)^2,
 mean over the batch, / n_stack; then optax.adam(1e-4). Jitted with donated state; the time printed is the min over
@@ -98,34 +99,52 @@ LAYERS = [  # name, input shape (without batch), kernel shape, lax formulation, 
     ("omega convT4 32x32x32->9", (32, 32, 32), (5, 5, 9, 32), N.conv_transpose_lax, N.conv_transpose_subpixel),
 ]
 
+MATMUL = {N.conv_transpose_subpixel: N.conv_transpose_subpixel_im2col}  # "matmul" where it differs from "fast"
 
-def bench_layers(batch: int, repeats: int) -> list[dict]:
-    """Each conv layer alone, lax vs fast, forward and forward+backward, timed in interleaved rounds (min)."""
+
+def bench_layers(batch: int, repeats: int, members: int = 1) -> list[dict]:
+    """Each conv layer alone, lax vs fast, forward and forward+backward, timed in interleaved rounds (min).
+
+    ``members`` > 1: also the layer under ``jax.vmap`` over that many members, each with its own kernel (as in a
+    population program: XLA sees one grouped convolution for "lax"), against ``members`` solo calls (keys
+    ``*_vmap_ms`` and ``*_solo_x_members_ms``, forward+backward)."""
     rows = []
     key = jax.random.PRNGKey(0)
     for name, xs, ws, f_lax, f_fast in LAYERS:
         x = jax.random.normal(key, (batch, *xs))
         w = 0.05 * jax.random.normal(key, ws)
+        xm, wm = jnp.stack([x] * members), jnp.stack([w * (1 + 0.01 * m) for m in range(members)])
         # grads w.r.t. kernel and input, except for the first layer (the observation needs no gradient)
         argnums = (1,) if "conv1" in name else (0, 1)
-        fns = {}
-        for tag, f in (("lax", f_lax), ("fast", f_fast)):
+        fns, args = {}, {}
+        forms = [("lax", f_lax), ("fast", f_fast)]
+        if members > 1:  # the matmul formulation (N.members_impl): the fast one but for the transposed convs
+            forms.append(("matmul", MATMUL.get(f_fast, f_fast)))
+        for tag, f in forms:
+            grad = jax.grad(lambda x, w, f=f: jnp.sum(f(x, w) ** 2), argnums=argnums)
             fns[f"{tag}_fwd_ms"] = jax.jit(f)
-            fns[f"{tag}_fwdbwd_ms"] = jax.jit(jax.grad(lambda x, w, f=f: jnp.sum(f(x, w) ** 2), argnums=argnums))
-        for fn in fns.values():
-            jax.block_until_ready(fn(x, w))
+            fns[f"{tag}_fwdbwd_ms"] = jax.jit(grad)
+            if members > 1:
+                fns[f"{tag}_fwdbwd_vmap_ms"] = jax.jit(jax.vmap(grad))
+                args[f"{tag}_fwdbwd_vmap_ms"] = (xm, wm)
+        for k, fn in fns.items():
+            jax.block_until_ready(fn(*args.get(k, (x, w))))
         times: dict[str, list[float]] = {k: [] for k in fns}
         for _ in range(repeats):
             for k, fn in fns.items():
                 t = time.perf_counter()
-                jax.block_until_ready(fn(x, w))
+                jax.block_until_ready(fn(*args.get(k, (x, w))))
                 times[k].append(time.perf_counter() - t)
-        row = {"layer": name, **{k: 1e3 * min(v) for k, v in times.items()}}
-        print(
-            f"  {name:32s} lax fwd {row['lax_fwd_ms']:8.1f} fwd+bwd {row['lax_fwdbwd_ms']:8.1f} | "
-            f"fast fwd {row['fast_fwd_ms']:8.1f} fwd+bwd {row['fast_fwdbwd_ms']:8.1f} ms",
-            flush=True,
-        )
+        row = {"layer": name, "members": members, **{k: 1e3 * min(v) for k, v in times.items()}}
+        line = (f"  {name:32s} lax fwd {row['lax_fwd_ms']:8.1f} fwd+bwd {row['lax_fwdbwd_ms']:8.1f} | "
+                f"fast fwd {row['fast_fwd_ms']:8.1f} fwd+bwd {row['fast_fwdbwd_ms']:8.1f} ms")
+        if members > 1:
+            line += f" | M={members} fwd+bwd, vmap vs {members} solo calls:"
+            for tag, _ in forms:
+                row[f"{tag}_fwdbwd_solo_x_members_ms"] = members * row[f"{tag}_fwdbwd_ms"]
+                line += (f" {tag} {row[f'{tag}_fwdbwd_vmap_ms']:.1f} vs "
+                         f"{row[f'{tag}_fwdbwd_solo_x_members_ms']:.1f}")
+        print(line, flush=True)
         rows.append(row)
     return rows
 
@@ -141,6 +160,9 @@ def main() -> None:
     ap.add_argument("--lax-repeats", type=int, default=2, help="timed calls for impl=lax on CPU (slow there)")
     ap.add_argument("--layers", action="store_true", help="also time each conv layer alone")
     ap.add_argument("--layer-repeats", type=int, default=3, help="timed rounds per layer")
+    ap.add_argument("--members", type=int, default=1,
+                    help="--layers: also time each layer vmapped over this many members (a population's program)")
+    ap.add_argument("--skip-steps", action="store_true", help="time the layers only (with --layers)")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args()
 
@@ -148,14 +170,14 @@ def main() -> None:
     print(f"backend {backend} ({jax.devices()[0].device_kind}), jax {jax.__version__}, {platform.processor() or ''}")
     print("auto ->", {layer: N.resolve_impl("auto", layer, args.batch) for layer in N.AUTO_CPU})
     out = {"backend": backend, "jax": jax.__version__, "batch": args.batch, "n_stack": args.n_stack, "steps": {}}
-    res = bench_steps(args.impls, args.batch, args.n_stack, args.state_dim, args.action_dim, args.repeats,
+    res = {} if args.skip_steps else bench_steps(args.impls, args.batch, args.n_stack, args.state_dim, args.action_dim, args.repeats,
                       args.lax_repeats)
     for impl, r in res.items():
         print(f"phi+omega Adam step impl={impl:5s} {r['ms_per_step']:9.1f} ms/step (min of {len(r['ms_all'])}: "
               f"{r['ms_all']}; compile+first {r['compile_and_first_s']:.1f} s)", flush=True)
     out["steps"] = res
     if args.layers:
-        out["layers"] = bench_layers(args.batch, args.layer_repeats)
+        out["layers"] = bench_layers(args.batch, args.layer_repeats, args.members)
     if args.json:
         write_json(args.json, out)
 

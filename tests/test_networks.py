@@ -167,8 +167,8 @@ def test_output_shapes_b2(built):
 def test_same_param_tree_for_every_impl():
     key = jax.random.PRNGKey(3)
     trees = {impl: jax.eval_shape(lambda: training_networks(3, 20, 6, impl=impl, key=key)[1])
-             for impl in ("lax", "fast", "auto")}
-    assert shapes(trees["lax"]) == shapes(trees["fast"]) == shapes(trees["auto"])
+             for impl in ("lax", "fast", "matmul", "auto")}
+    assert shapes(trees["lax"]) == shapes(trees["fast"]) == shapes(trees["matmul"]) == shapes(trees["auto"])
     # and the same values: a checkpoint works with either impl
     pa = N.Alpha(init="torch", impl="lax").init(key, jnp.zeros((1, 64, 64, 9)))
     pb = N.Alpha(init="torch", impl="fast").init(key, jnp.zeros((1, 64, 64, 9)))
@@ -199,6 +199,9 @@ def test_auto_resolution():
         assert N.resolve_impl("auto", layer, big) == want
         assert N.resolve_impl("auto", layer, big - 1) == N.resolve_impl("auto", layer)
     assert N.resolve_impl("lax", "alpha_conv1", big) == "lax"
+    # a population's programs (members under vmap): no convolution op on CPU, the user's choice otherwise
+    assert N.members_impl("auto") == ("matmul" if expect_cpu else "auto")
+    assert [N.members_impl(i) for i in ("lax", "fast", "matmul")] == ["lax", "fast", "matmul"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -372,17 +375,18 @@ def test_alpha_fast_equals_lax_values_and_grads():
         assert rel_err(res[impl][2], res["lax"][2]) < 1e-5
 
 
-def test_omega_fast_equals_lax_values_and_grads():
+def test_omega_fast_and_matmul_equal_lax_values_and_grads():
     key = jax.random.PRNGKey(13)
     s = jax.random.normal(key, (2, 20))
     ct = jax.random.normal(jax.random.PRNGKey(14), (2, 64, 64, 9))
     params = N.Omega(9, impl="lax").init(key, s)
     res = {}
-    for impl in ("lax", "fast"):  # (auto == fast for every omega layer on CPU)
+    for impl in ("lax", "fast", "matmul"):  # (auto == fast for every omega layer on CPU)
         res[impl] = _value_and_grads(N.Omega(9, impl=impl).apply, params, s, ct)
-    assert rel_err(res["fast"][0], res["lax"][0]) < 1e-5
-    assert_trees_close(res["fast"][1], res["lax"][1], rel=1e-5)
-    assert rel_err(res["fast"][2], res["lax"][2]) < 1e-5
+    for impl in ("fast", "matmul"):
+        assert rel_err(res[impl][0], res["lax"][0]) < 1e-5
+        assert_trees_close(res[impl][1], res["lax"][1], rel=1e-5)
+        assert rel_err(res[impl][2], res["lax"][2]) < 1e-5
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -19,16 +19,22 @@ from xsrl_jax.logging import read_metrics
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py
 # a small XSRL: 4 agents (two per policy), 16-step epochs, intrinsic sampling every 2 steps, policy updates every 8
+# (impl=matmul: the convolutions as matmuls, the formulation a population takes on CPU for impl=auto, so member k
+# and the solo run compute the same formulas; see below)
 SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epoch_steps=16", "video_every=0",
-         "progress=false", "tensorboard=false", "early_stopping.enabled=false"]
+         "progress=false", "tensorboard=false", "early_stopping.enabled=false", "algo.impl=matmul"]
 ENV = {"name": "pendulum", "options": {}}
-XCFG = runs.algo_config({"name": "xsrl", "pi_batch_size": 8, "min_pi_update": 8, "epoch_steps": 16}, 4)
-# vmap turns the members' convolutions into one grouped convolution, whose sums may run in another order: member k
-# and the solo run may differ by float32 rounding, which the recurrent state, the Adam steps and the policies'
-# actions (hence the physics) amplify over an epoch. Measured on a 2-core CPU after one 16-step epoch: the losses
-# equal, the networks within 2e-7 (relative norm of a leaf's difference; float32's epsilon is 1.2e-7). The bounds
-# leave a margin of ~50x for other CPUs and XLA versions; a wrong key, a missed update or another member's data
-# differs by orders of magnitude more.
+XCFG = runs.algo_config({"name": "xsrl", "pi_batch_size": 8, "min_pi_update": 8, "epoch_steps": 16,
+                         "impl": "matmul"}, 4)
+# vmap batches the members' matmuls, whose sums may run in another order: member k and the solo run of the same
+# formulation may differ by float32 rounding, which the recurrent state, the Adam steps and the policies' actions
+# (hence the physics) amplify over an epoch. Measured on a 2-core CPU after one 16-step epoch: the losses equal, the
+# networks within 2e-7 (relative norm of a leaf's difference; float32's epsilon is 1.2e-7). The bounds leave a
+# margin of ~50x for other CPUs and XLA versions; a wrong key, a missed update or another member's data differs by
+# orders of magnitude more. Against the solo run of another formulation (impl=auto on CPU: XLA's convolution for
+# some layers, xsrl_jax.networks.AUTO_CPU) the losses still agree to 1.1e-7 after that epoch but the networks only
+# to 1.1e-3 (alpha's conv5 kernel): the decoder's gradient differs by ~1.7e-6 between formulations, and Adam's
+# normalised first steps turn rounding-level gradients of either sign into full-size steps.
 LOSS_RTOL, PARAM_RTOL = 1e-5, 1e-5
 
 
@@ -173,7 +179,7 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
 # ------------------------------------------------------------------------------------------------------- RAE
 # a small RAE: 2 agents, 8-step epochs
 RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
-             "probe_every=0"]
+             "probe_every=0", "rae.impl=matmul"]
 
 
 def _rae_config(run_dir, overrides):
@@ -209,7 +215,7 @@ def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp
     for k in range(2):  # the solo run's initial state of the seed, bit for bit
         _assert_same(population.member(pop, k), solo[k])
     # one epoch of both members: member k = the solo epoch of its seed, every leaf of the carry (networks, Adam
-    # states, env states, keys) within LOSS_RTOL / PARAM_RTOL (the reason above: grouped convolutions sum in another
+    # states, env states, keys) within LOSS_RTOL / PARAM_RTOL (the reason above: batched matmuls sum in another
     # order); the actions are random (from the keys), so the env states are the solo run's exactly and only the
     # networks' rounding differs, never amplified through the actions as in XSRL. Measured on a 2-core CPU after one
     # 8-step epoch: losses within 1.2e-7, the worst leaf 2.0e-6 (Adam's second moment of an encoder kernel: a square

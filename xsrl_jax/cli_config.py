@@ -118,7 +118,7 @@ NONNEG = Int(0)
 RATE = Num(0, open_lo=True)
 WEIGHT = Num(0)
 INIT = OneOf("torch", "flax")
-IMPL = OneOf("auto", "lax", "fast")
+IMPL = OneOf("auto", "lax", "fast", "matmul")
 EARLY_STOPPING = {"early_stopping.enabled": BOOL, "early_stopping.window": POS, "early_stopping.patience": POS,
                   "early_stopping.min_epochs": NONNEG, "early_stopping.rel_tol": WEIGHT}
 RUN = {"seed": NONNEG, "compile_cache": Optional(ANY_STR), "run_dir": STR, "resume": OneOf(True, False, "auto"),

@@ -9,11 +9,15 @@ input-gradient the transposed conv is. A PyTorch ``ConvTranspose2d.weight`` of s
 as ``weight.transpose(2, 3, 1, 0)`` (no spatial flip); a ``Conv2d.weight`` ``(out, in, k, k)`` also as
 ``transpose(2, 3, 1, 0)``; a ``Linear.weight`` ``(out, in)`` as ``weight.T``.
 
-Two exact formulations of the convolutional layers share the same parameters (``impl``):
+Three exact formulations of the convolutional layers share the same parameters (``impl``):
 - ``"lax"``: the direct ``lax.conv_general_dilated`` / ``lax.conv_transpose`` (what nn.Conv / nn.ConvTranspose do);
 - ``"fast"``: reformulations that avoid XLA:CPU's slow convolution paths (spec section 13):
   conv5 + global average pool as one linear map, stride-2 convs as im2col + one matmul, stride-2 transposed convs as
-  sub-pixel convolutions (a stride-1 3x3 conv to 4x channels + depth-to-space).
+  sub-pixel convolutions (a stride-1 3x3 conv to 4x channels + depth-to-space);
+- ``"matmul"``: no convolution op at all: as "fast", with the sub-pixel conv done as im2col + one matmul too. Under
+  ``jax.vmap`` over population members (each with its own kernels) a convolution becomes a grouped one, which XLA
+  CPU runs 5-10x slower than the members' convolutions one after the other; a matmul batches at the solo cost
+  (``members_impl``).
 ``"auto"`` resolves per layer and backend at trace time (``AUTO_CPU``, ``resolve_impl``): on CPU the fastest measured
 formulation of each layer, on GPU "lax".
 """
@@ -111,8 +115,26 @@ AUTO_CPU_LARGE_B = 128
 AUTO_CPU_LARGE: dict[str, str] = {"alpha_conv1": "fast", "alpha_conv2": "fast"}
 
 
+# Under jax.vmap over population members (xsrl_jax.population), each member's convolution has its own kernel, so
+# XLA sees one grouped convolution (feature_group_count = members). On CPU that was 5-10x slower than the members'
+# convolutions one after the other, forward + backward, for every layer with a convolution op (XLA's stride-2 convs,
+# the sub-pixel convs of "fast"), while the matmul formulations batch over members at the solo cost
+# (scripts/bench_networks.py --layers --members 2, BENCHMARKS.md "Networks under vmap").
+MEMBERS_CPU_IMPL = "matmul"
+IMPLS = ("lax", "fast", "matmul")  # what resolve_impl returns; "auto" picks among the first two
+
+
+def members_impl(impl: str) -> str:
+    """The ``impl`` of a program that vmaps over population members: ``"auto"`` is ``MEMBERS_CPU_IMPL`` on CPU
+    (see above); otherwise ``impl`` unchanged (GPU: "lax", cuDNN's grouped convolutions, not measured against the
+    alternatives). Same parameters for every impl, so a member's checkpoint is a solo run's."""
+    if impl == "auto" and jax.default_backend() == "cpu":
+        return MEMBERS_CPU_IMPL
+    return impl
+
+
 def resolve_impl(impl: str, layer: str = "", batch: int | None = None) -> str:
-    """The formulation ("lax" or "fast") that ``impl`` means for ``layer`` (a key of ``AUTO_CPU``) on the backend.
+    """The formulation (one of ``IMPLS``) that ``impl`` means for ``layer`` (a key of ``AUTO_CPU``) on the backend.
 
     ``"auto"``: on CPU the per-layer choice of ``AUTO_CPU`` ("fast" for a layer not listed), overridden by
     ``AUTO_CPU_LARGE`` when the call's ``batch`` (leading dimension) is at least ``AUTO_CPU_LARGE_B``; on GPU/TPU
@@ -127,8 +149,8 @@ def resolve_impl(impl: str, layer: str = "", batch: int | None = None) -> str:
         if batch is not None and batch >= AUTO_CPU_LARGE_B and layer in AUTO_CPU_LARGE:
             return AUTO_CPU_LARGE[layer]
         return AUTO_CPU.get(layer, "fast")
-    if impl not in ("lax", "fast"):
-        raise ValueError(f"impl must be 'auto', 'lax' or 'fast', got {impl!r}")
+    if impl not in IMPLS:
+        raise ValueError(f"impl must be 'auto', {', '.join(map(repr, IMPLS))}, got {impl!r}")
     return impl
 
 
@@ -358,9 +380,9 @@ class Conv5(nn.Module):
         bias = self.param("bias", binit, (self.features,), jnp.float32)
         impl = resolve_impl(self.impl, self.layer, math.prod(x.shape[:-3]))
         if self.gap:
-            y = conv_gap_linear(x, kernel) if impl == "fast" else conv_gap_lax(x, kernel)
+            y = conv_gap_lax(x, kernel) if impl == "lax" else conv_gap_linear(x, kernel)
         else:
-            y = conv_s2_im2col(x, kernel) if impl == "fast" else conv_s2_lax(x, kernel)
+            y = conv_s2_lax(x, kernel) if impl == "lax" else conv_s2_im2col(x, kernel)
         return y + bias
 
 
@@ -383,7 +405,8 @@ class ConvT5(nn.Module):
         kernel = self.param("kernel", kinit, shape, jnp.float32)
         bias = self.param("bias", binit, (self.features,), jnp.float32)
         impl = resolve_impl(self.impl, self.layer, math.prod(x.shape[:-3]))
-        y = conv_transpose_subpixel(x, kernel) if impl == "fast" else conv_transpose_lax(x, kernel)
+        y = {"lax": conv_transpose_lax, "fast": conv_transpose_subpixel,
+             "matmul": conv_transpose_subpixel_im2col}[impl](x, kernel)
         return y + bias
 
 

@@ -3,8 +3,11 @@
 A population carry is the solo :class:`xsrl.Carry` with a leading member axis on every leaf (parameters, optimiser
 states, env states, recurrent states, keys). One population epoch is ``jax.vmap`` of the solo epoch
 (:func:`xsrl.make_epoch`) under one ``jax.jit``; member k's initial carry is, bit for bit, the one a solo run seeded
-``seed_k`` starts from, so member k follows the solo run of its seed (to float32 rounding: vmap batches the members'
-convolutions into grouped ones, which sum in another order; tests/test_population.py states the bounds).
+``seed_k`` starts from, so member k follows the solo run of its seed: to float32 rounding where both compute the
+same formulas (vmap batches the members' ops, whose sums run in another order; tests/test_population.py states the
+bounds). On CPU, ``impl="auto"`` means every convolution as a matmul in a population
+(:func:`xsrl_jax.networks.members_impl`: vmapped convolutions become XLA CPU's slow grouped ones) but XLA's
+convolution for some layers in a solo run; there the losses agree as closely, the networks to ~1e-3 after an epoch.
 
 Members share a program when their configs differ only in data: the seed and the :data:`HYPER` fields of
 ``XSRLConfig`` (learning rates, the state noise of s_0, the reset rule's margin), which enter the epoch as traced
@@ -38,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import host, runner, runs, train, xsrl
+from xsrl_jax import host, networks, runner, runs, train, xsrl
 from xsrl_jax.checkpoint import template
 from xsrl_jax.logging import Progress
 
@@ -122,7 +125,10 @@ def vmap_epoch(solo_epoch: Callable[[Any, dict], tuple[Any, dict]], loss: Callab
 
 
 def xsrl_epoch(venv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> Callable:
-    """The population epoch of XSRL members with structure ``cfg`` (their :data:`HYPER` fields traced)."""
+    """The population epoch of XSRL members with structure ``cfg`` (their :data:`HYPER` fields traced; the networks'
+    ``impl`` as :func:`xsrl_jax.networks.members_impl` gives it)."""
+    cfg = dataclasses.replace(cfg, impl=networks.members_impl(cfg.impl))
+
     def solo(carry, hyper):
         c = dataclasses.replace(cfg, **hyper) if hyper else cfg
         return xsrl.make_epoch(venv, c, spec)(carry)
@@ -135,7 +141,7 @@ def rae_epoch(venv, cfg, n_stack: int, policy=None) -> Callable:
     env and the actions taken: separate programs); only the seed differs."""
     from xsrl_jax import rae
 
-    epoch = rae.make_epoch(venv, cfg, n_stack, policy)
+    epoch = rae.make_epoch(venv, dataclasses.replace(cfg, impl=networks.members_impl(cfg.impl)), n_stack, policy)
     return vmap_epoch(lambda carry, hyper: epoch(carry), lambda logs: logs["loss"])
 
 

@@ -4,8 +4,9 @@ As XSRL's (``xsrl_jax.population``): the population carry is the solo :class:`xs
 member axis on every leaf (encoder, decoder, their Adam states, env states, keys); one population epoch is
 ``jax.vmap`` of the solo epoch (:func:`xsrl_jax.rae.make_epoch`) under one ``jax.jit``, inactive members selected
 back (:func:`xsrl_jax.population.vmap_epoch`); member k starts from the solo run's initial carry of its seed, bit for
-bit, and follows the solo run to float32 rounding (vmap batches the members' convolutions into grouped ones, which
-sum in another order; tests/test_population.py states the bounds).
+bit, and follows the solo run to float32 rounding (vmap batches the members' ops, which sum in another order; on
+CPU, as XSRL's, with every convolution as a matmul: ``xsrl_jax.networks.members_impl``; tests/test_population.py
+states the bounds).
 
 Members share a program when their ``rae`` configs are equal (only the seed differs): ``rae.explor`` true and false
 change the env (fixed srl start against the env's random starts and horizons) and the actions (the ground-truth
