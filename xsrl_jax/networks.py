@@ -119,7 +119,8 @@ AUTO_CPU_LARGE: dict[str, str] = {"alpha_conv1": "fast", "alpha_conv2": "fast"}
 # XLA sees one grouped convolution (feature_group_count = members). On CPU that was 5-10x slower than the members'
 # convolutions one after the other, forward + backward, for every layer with a convolution op (XLA's stride-2 convs,
 # the sub-pixel convs of "fast"), while the matmul formulations batch over members at the solo cost
-# (scripts/bench_networks.py --layers --members 2, BENCHMARKS.md "Networks under vmap").
+# (scripts/bench_networks.py --layers --members 2, BENCHMARKS.md "Networks under vmap": alpha conv1-3 with XLA conv
+# 7-9x, omega's sub-pixel convs 7-10x slower vmapped than as 2 solo calls; as matmuls equal).
 MEMBERS_CPU_IMPL = "matmul"
 IMPLS = ("lax", "fast", "matmul")  # what resolve_impl returns; "auto" picks among the first two
 
