@@ -113,7 +113,6 @@ def bench_layers(batch: int, repeats: int, members: int = 1) -> list[dict]:
     for name, xs, ws, f_lax, f_fast in LAYERS:
         x = jax.random.normal(key, (batch, *xs))
         w = 0.05 * jax.random.normal(key, ws)
-        xm, wm = jnp.stack([x] * members), jnp.stack([w * (1 + 0.01 * m) for m in range(members)])
         # grads w.r.t. kernel and input, except for the first layer (the observation needs no gradient)
         argnums = (1,) if "conv1" in name else (0, 1)
         fns, args = {}, {}
@@ -124,9 +123,10 @@ def bench_layers(batch: int, repeats: int, members: int = 1) -> list[dict]:
             grad = jax.grad(lambda x, w, f=f: jnp.sum(f(x, w) ** 2), argnums=argnums)
             fns[f"{tag}_fwd_ms"] = jax.jit(f)
             fns[f"{tag}_fwdbwd_ms"] = jax.jit(grad)
-            if members > 1:
+            if members > 1:  # the same images, each member its own kernel
                 fns[f"{tag}_fwdbwd_vmap_ms"] = jax.jit(jax.vmap(grad))
-                args[f"{tag}_fwdbwd_vmap_ms"] = (xm, wm)
+                args[f"{tag}_fwdbwd_vmap_ms"] = (jnp.stack([x] * members),
+                                                 jnp.stack([w * (1 + 0.01 * m) for m in range(members)]))
         for k, fn in fns.items():
             jax.block_until_ready(fn(*args.get(k, (x, w))))
         times: dict[str, list[float]] = {k: [] for k in fns}
@@ -170,8 +170,8 @@ def main() -> None:
     print(f"backend {backend} ({jax.devices()[0].device_kind}), jax {jax.__version__}, {platform.processor() or ''}")
     print("auto ->", {layer: N.resolve_impl("auto", layer, args.batch) for layer in N.AUTO_CPU})
     out = {"backend": backend, "jax": jax.__version__, "batch": args.batch, "n_stack": args.n_stack, "steps": {}}
-    res = {} if args.skip_steps else bench_steps(args.impls, args.batch, args.n_stack, args.state_dim, args.action_dim, args.repeats,
-                      args.lax_repeats)
+    res = {} if args.skip_steps else bench_steps(args.impls, args.batch, args.n_stack, args.state_dim,
+                                                 args.action_dim, args.repeats, args.lax_repeats)
     for impl, r in res.items():
         print(f"phi+omega Adam step impl={impl:5s} {r['ms_per_step']:9.1f} ms/step (min of {len(r['ms_all'])}: "
               f"{r['ms_all']}; compile+first {r['compile_and_first_s']:.1f} s)", flush=True)

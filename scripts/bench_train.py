@@ -21,7 +21,6 @@ rate; ``--freeze cond`` times a ``lax.cond`` per member instead of the select (u
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -102,9 +101,9 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str, members=()
 
 def bench_population(name, batch, venv, cfg, spec, steps, repeats, members, freeze, t_solo) -> dict:
     """``steps`` training steps of ``members`` members (seeds 0..M-1) as one vmapped, jitted scan (the networks'
-    ``impl`` as a population takes it: ``networks.members_impl``)."""
+    ``impl`` as a population takes it: ``population.members_config``)."""
     init = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))
-    step = xsrl.make_step(venv, dataclasses.replace(cfg, impl=networks.members_impl(cfg.impl)), spec)
+    step = xsrl.make_step(venv, population.members_config(cfg), spec)
     pop = population.stack([init(jax.random.PRNGKey(i)) for i in range(members)])
 
     def solo(carry, hyper):

@@ -124,10 +124,16 @@ def vmap_epoch(solo_epoch: Callable[[Any, dict], tuple[Any, dict]], loss: Callab
     return epoch
 
 
+def members_config(cfg):
+    """``cfg`` (an ``XSRLConfig`` or ``RAEConfig``) with the networks' ``impl`` of a program vmapped over members
+    (:func:`xsrl_jax.networks.members_impl`)."""
+    return dataclasses.replace(cfg, impl=networks.members_impl(cfg.impl))
+
+
 def xsrl_epoch(venv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> Callable:
     """The population epoch of XSRL members with structure ``cfg`` (their :data:`HYPER` fields traced; the networks'
-    ``impl`` as :func:`xsrl_jax.networks.members_impl` gives it)."""
-    cfg = dataclasses.replace(cfg, impl=networks.members_impl(cfg.impl))
+    ``impl`` as :func:`members_config` gives it)."""
+    cfg = members_config(cfg)
 
     def solo(carry, hyper):
         c = dataclasses.replace(cfg, **hyper) if hyper else cfg
@@ -141,7 +147,7 @@ def rae_epoch(venv, cfg, n_stack: int, policy=None) -> Callable:
     env and the actions taken: separate programs); only the seed differs."""
     from xsrl_jax import rae
 
-    epoch = rae.make_epoch(venv, dataclasses.replace(cfg, impl=networks.members_impl(cfg.impl)), n_stack, policy)
+    epoch = rae.make_epoch(venv, members_config(cfg), n_stack, policy)
     return vmap_epoch(lambda carry, hyper: epoch(carry), lambda logs: logs["loss"])
 
 
