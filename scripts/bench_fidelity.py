@@ -82,9 +82,9 @@ def main() -> None:
             print(f"{name} pixels={pix}: " + ", ".join(f"{k} {row[f'{k}_steps_per_s']:.0f}/s" for k in fns) + "; "
                   + ", ".join(f"{k} step time = {row[f'{k}_over_plain_time']:.3f} x plain" for k in fns
                               if k != "plain"), flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+            if args.json:  # after every row: a run cut short keeps what it measured
+                with open(args.json, "w") as f:
+                    json.dump(out, f, indent=1)
 
 
 if __name__ == "__main__":
