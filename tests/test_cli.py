@@ -35,6 +35,27 @@ def _cli(program, run_dir, args, timeout=900):
     return subprocess.run(_cmd(program, run_dir, args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
+def _in_process(program, run_dir, args):
+    """The CLI's ``main()`` run in this process with the argv of :func:`_cmd` (its exit status and stderr as a
+    CompletedProcess): for the refusals, which exit before anything is built, without a Python start and the
+    imports per command (one refusal of each program still runs as a subprocess, as a user runs it)."""
+    import contextlib
+    import importlib
+    import io
+
+    argv = _cmd(program, run_dir, args)[2:]  # [-m, xsrl_jax.<program>, ...] -> [xsrl_jax.<program>, ...]
+    err, code, old = io.StringIO(), 0, sys.argv
+    sys.argv = argv
+    try:
+        with contextlib.redirect_stderr(err):
+            importlib.import_module(f"xsrl_jax.{program}").main()
+    except SystemExit as e:
+        code = e.code
+    finally:
+        sys.argv = old
+    return subprocess.CompletedProcess(argv, code, "", err.getvalue())
+
+
 def _ok(p):
     assert p.returncode == 0, f"{p.args} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}"
     return p
@@ -89,14 +110,16 @@ def test_config_errors_are_one_line_refusals_that_write_nothing(tmp_path):
         (["+env.options.substep=2"], ["substep", "substeps"]),
         (["resume=true"], ["resume=true", "no checkpoint", "resume=auto"]),  # a typo in run_dir starts nothing
     ]:
-        _refused(_cli("train", run_dir, args, timeout=300), *words)
+        _refused(_in_process("train", run_dir, args), *words)
         assert not os.path.exists(run_dir), args
     # the other CLIs check their configs the same way
+    _refused(_in_process("rae", run_dir, ["+rae.foo=1"]), "rae.foo", "latent_lambda")
+    _refused(_in_process("rae", run_dir, ["resume=true"]), "no checkpoint")
+    _refused(_in_process("transfer", run_dir, ["+x=1"]), "'x'")
+    # and as a user runs them: a process of each program, its exit status 2 and its one line
+    _refused(_cli("train", run_dir, ["num_envs=abc"], timeout=300), "num_envs='abc'", "integer >= 1")
     _refused(_cli("rae", run_dir, ["num_envs=0"], timeout=300), "num_envs=0")
-    _refused(_cli("rae", run_dir, ["+rae.foo=1"], timeout=300), "rae.foo", "latent_lambda")
-    _refused(_cli("rae", run_dir, ["resume=true"], timeout=300), "no checkpoint")
     _refused(_cli("transfer", run_dir, ["sac.num_envs=0"], timeout=300), "sac.num_envs=0")
-    _refused(_cli("transfer", run_dir, ["+x=1"], timeout=300), "'x'")
     assert not os.path.exists(run_dir)
 
 
@@ -121,7 +144,7 @@ def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(train
         (["resume=true", "seed=1"], ["refusing to resume"]),  # another config
         (["resume=true", "algo.lr=0"], ["algo.lr=0"]),
     ]:
-        _refused(_cli("train", run_dir, SMALL + args, timeout=300), *words)
+        _refused(_in_process("train", run_dir, SMALL + args), *words)
     assert _tree_hash(run_dir) == before
 
 

@@ -10,8 +10,8 @@ import pytest
 import envs_mjx
 from envs_mjx.base import PHYSICS_DT
 
-PAIRS = [(1, 1), (2, 2), (3, 3), (4, 3), (4, 4), (5, 3), (4, 1), (6, 2)]
 TRACED = [(4, 3), (1, 1), (5, 3)]  # the default, a single step, and more steps than frames
+PAIRS = [(2, 2), (3, 3), (4, 4), (4, 1), (6, 2)]  # and these: eight pairs counted in all
 
 
 @pytest.mark.parametrize("action_repeat,n_stack", PAIRS)
@@ -43,8 +43,10 @@ def test_step_trace_is_the_decision_step_by_step(action_repeat, n_stack):
         data, terms, _ = step(data, action)
         np.testing.assert_allclose(data.qpos, trace["qpos"][k], atol=1e-6)
     np.testing.assert_allclose(float(out.reward), action_repeat * float(terms["upright"]), rtol=1e-6)
-    same = jax.jit(env.step)(state, action)
+    same = jax.jit(env.step)(state, action)  # the plain step: the same decision, action_repeat physics steps
     np.testing.assert_array_equal(same.pipeline_state.qpos, out.pipeline_state.qpos)
+    assert float(same.pipeline_state.time) == pytest.approx(action_repeat * PHYSICS_DT, rel=1e-5)
+    assert int(same.info["steps"]) == 1 and same.obs["pixels"].shape == (3 * n_stack, 64, 64)
 
 
 def test_state_at_builds_the_observation():

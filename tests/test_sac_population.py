@@ -51,7 +51,7 @@ def runs():
     renv = ground_truth_env()
     scfg = sac.SACConfig(**TINY)
     solo = {}
-    for s in SEEDS:
+    for s in SEEDS[1:]:  # the solo run of member 1's seed (member 0's would cost another Brax run, ~35 s of CPU)
         curve = []
         _, params, metrics = sac.train_sac(renv, scfg, s, lambda step, m: curve.append((int(step), m)))
         solo[s] = {"params": params, "curve": curve, "metrics": metrics}
@@ -64,8 +64,8 @@ def runs():
 def test_members_follow_brax_train_sac(runs):
     scfg, state = runs["scfg"], runs["state"]
     params = (state.training.normalizer_params, state.training.policy_params)
-    for k, s in enumerate(SEEDS):
-        solo = runs["solo"][s]
+    for s, solo in runs["solo"].items():
+        k = SEEDS.index(s)  # member 1: a wrong member index or another member's data would show
         # the same evaluation points (env steps) as Brax's loop
         assert [st for st, _ in runs["curve"]] == [st for st, _ in solo["curve"]] == [0, 64]
         mine = sp.member(params, k)
@@ -80,7 +80,7 @@ def test_members_follow_brax_train_sac(runs):
             np.testing.assert_allclose(ms[k]["eval/episode_score"], ref["eval/episode_score"], rtol=1e-4)
         for key in ("training/critic_loss", "training/actor_loss", "training/alpha", "training/buffer_current_size"):
             np.testing.assert_allclose(runs["metrics"][k][key], solo["metrics"][key], rtol=1e-3)
-    # not vacuous: another seed's run is far outside the bound
+    # not vacuous: another seed's member is far outside the bound
     assert rel_dist(sp.member(params, 0)[1], runs["solo"][SEEDS[1]]["params"][1]) > 30 * RTOL
 
 

@@ -241,8 +241,12 @@ def test_end_to_end_xsrl_transfer_table4(xsrl_run, tmp_path):
     res = json.load(open(runs / "pendulum_xsrl_s0" / "result.json"))
     assert res["env"] == "pendulum" and res["repr"] == "xsrl" and res["label"] == "XSRL" and res["obs_size"] == 20
     assert res["repr_meta"]["run_dir"] == os.path.abspath(xsrl_run) and res["final_episodes"] == 4
-    # 20-decision episodes, 4 x cos(theta) per decision
-    assert -80.0 <= res["final_score"] <= 80.0
+    # the final score is the mean of the final policy's episodes (Brax's last evaluation when it is those episodes);
+    # that SAC learns is test_sac_on_ground_truth_pendulum_improves's (these budgets are a smoke test's)
+    scores = res["final_scores"]
+    want = np.mean(scores) if scores is not None else res["curve"][-1]["eval/score"]
+    assert scores is None or len(scores) == res["final_episodes"]
+    assert np.isfinite(res["final_score"]) and np.isclose(res["final_score"], want)
     assert np.isclose(res["final_score_normalised"], (res["final_score"] + 312.0) / (894.0 + 312.0))
     assert res["curve"] and res["curve"][-1]["env_steps"] >= 320
     from xsrl_jax.logging import read_metrics
