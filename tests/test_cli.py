@@ -35,25 +35,33 @@ def _cli(program, run_dir, args, timeout=900):
     return subprocess.run(_cmd(program, run_dir, args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
-def _in_process(program, run_dir, args):
-    """The CLI's ``main()`` run in this process with the argv of :func:`_cmd` (its exit status and stderr as a
-    CompletedProcess): for the refusals, which exit before anything is built, without a Python start and the
-    imports per command (one refusal of each program still runs as a subprocess, as a user runs it)."""
-    import contextlib
-    import importlib
-    import io
-
-    argv = _cmd(program, run_dir, args)[2:]  # [-m, xsrl_jax.<program>, ...] -> [xsrl_jax.<program>, ...]
-    err, code, old = io.StringIO(), 0, sys.argv
+# runs commands one after another in one Python process, each through its CLI's main() with its argv
+_DRIVER = """
+import contextlib, importlib, io, json, sys
+out = []
+for program, argv in json.loads(sys.argv[1]):
+    err, code = io.StringIO(), 0
     sys.argv = argv
     try:
         with contextlib.redirect_stderr(err):
-            importlib.import_module(f"xsrl_jax.{program}").main()
+            importlib.import_module("xsrl_jax." + program).main()
     except SystemExit as e:
         code = e.code
-    finally:
-        sys.argv = old
-    return subprocess.CompletedProcess(argv, code, "", err.getvalue())
+    out.append([code, err.getvalue()])
+print(json.dumps(out))
+"""
+
+
+def _in_one_process(cases):
+    """``[(program, run_dir, args), ...]`` as the commands of :func:`_cmd`, run in one Python process (the refusals
+    exit before anything is built: one Python start and one import for them all); each one's exit status and stderr
+    as a CompletedProcess."""
+    jobs = [[program, _cmd(program, run_dir, args)[2:]] for program, run_dir, args in cases]
+    p = subprocess.run([sys.executable, "-c", _DRIVER, json.dumps(jobs)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    results = json.loads(p.stdout.strip().splitlines()[-1])
+    return [subprocess.CompletedProcess(argv, code, "", err) for (_, argv), (code, err) in zip(jobs, results)]
 
 
 def _ok(p):
@@ -97,7 +105,7 @@ def trained(tmp_path_factory):
 
 def test_config_errors_are_one_line_refusals_that_write_nothing(tmp_path):
     run_dir = tmp_path / "new"
-    for args, words in [
+    cases = [(("train", run_dir, args), words) for args, words in [
         (["num_envs=abc"], ["num_envs='abc'", "integer >= 1"]),
         (["num_envs=0"], ["num_envs=0", "integer >= 1"]),
         (["num_envs=-4"], ["num_envs=-4", "integer >= 1"]),
@@ -109,14 +117,14 @@ def test_config_errors_are_one_line_refusals_that_write_nothing(tmp_path):
         (["num_envs=3"], ["num_envs (3)", "n_policies (2)"]),
         (["+env.options.substep=2"], ["substep", "substeps"]),
         (["resume=true"], ["resume=true", "no checkpoint", "resume=auto"]),  # a typo in run_dir starts nothing
-    ]:
-        _refused(_in_process("train", run_dir, args), *words)
-        assert not os.path.exists(run_dir), args
+    ]]
     # the other CLIs check their configs the same way
-    _refused(_in_process("rae", run_dir, ["+rae.foo=1"]), "rae.foo", "latent_lambda")
-    _refused(_in_process("rae", run_dir, ["resume=true"]), "no checkpoint")
-    _refused(_in_process("transfer", run_dir, ["+x=1"]), "'x'")
-    # and as a user runs them: a process of each program, its exit status 2 and its one line
+    cases += [(("rae", run_dir, ["+rae.foo=1"]), ["rae.foo", "latent_lambda"]),
+              (("rae", run_dir, ["resume=true"]), ["no checkpoint"]), (("transfer", run_dir, ["+x=1"]), ["'x'"])]
+    for p, (_, words) in zip(_in_one_process([c for c, _ in cases]), cases):
+        _refused(p, *words)
+    assert not os.path.exists(run_dir)
+    # and each program in a process of its own, as a user runs it: exit status 2 and one line
     _refused(_cli("train", run_dir, ["num_envs=abc"], timeout=300), "num_envs='abc'", "integer >= 1")
     _refused(_cli("rae", run_dir, ["num_envs=0"], timeout=300), "num_envs=0")
     _refused(_cli("transfer", run_dir, ["sac.num_envs=0"], timeout=300), "sac.num_envs=0")
@@ -138,13 +146,14 @@ def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(train
     for word in ("now=video", "now=checkpoint", "now=summary"):
         assert word in after, word
     before = _tree_hash(run_dir)
-    for args, words in [
+    cases = [
         (["num_envs=-4"], ["num_envs=-4"]),
         ([], ["already holds checkpoints", "resume=true"]),  # resume=false on a run with checkpoints
         (["resume=true", "seed=1"], ["refusing to resume"]),  # another config
         (["resume=true", "algo.lr=0"], ["algo.lr=0"]),
-    ]:
-        _refused(_in_process("train", run_dir, SMALL + args), *words)
+    ]
+    for p, (_, words) in zip(_in_one_process([("train", run_dir, SMALL + args) for args, _ in cases]), cases):
+        _refused(p, *words)
     assert _tree_hash(run_dir) == before
 
 
