@@ -50,11 +50,9 @@ def rel_dist(a, b) -> float:
 def runs():
     renv = ground_truth_env()
     scfg = sac.SACConfig(**TINY)
-    solo = {}
-    for s in SEEDS[1:]:  # the solo run of member 1's seed (member 0's would cost another Brax run, ~35 s of CPU)
-        curve = []
-        _, params, metrics = sac.train_sac(renv, scfg, s, lambda step, m: curve.append((int(step), m)))
-        solo[s] = {"params": params, "curve": curve, "metrics": metrics}
+    curve = []  # the solo run of member 1's seed (member 0's would cost another Brax run, ~35 s of CPU)
+    _, params, metrics = sac.train_sac(renv, scfg, SEEDS[1], lambda step, m: curve.append((int(step), m)))
+    solo = {SEEDS[1]: {"params": params, "curve": curve, "metrics": metrics}}
     curve = []
     progs, state, metrics = sp.train(renv, scfg, SEEDS, progress_fn=lambda step, ms: curve.append((int(step), ms)))
     return {"renv": renv, "scfg": scfg, "solo": solo, "progs": progs, "state": state, "curve": curve,
@@ -64,22 +62,22 @@ def runs():
 def test_members_follow_brax_train_sac(runs):
     scfg, state = runs["scfg"], runs["state"]
     params = (state.training.normalizer_params, state.training.policy_params)
-    for s, solo in runs["solo"].items():
-        k = SEEDS.index(s)  # member 1: a wrong member index or another member's data would show
-        # the same evaluation points (env steps) as Brax's loop
-        assert [st for st, _ in runs["curve"]] == [st for st, _ in solo["curve"]] == [0, 64]
-        mine = sp.member(params, k)
-        dist = rel_dist(mine, solo["params"])
-        assert dist < RTOL, (s, dist)
-        # the normaliser saw exactly Brax's number of observations; the same gradient steps
-        assert int(mine[0].count) == int(solo["params"][0].count) == 64 * 1
-        assert int(sp.member(state.training.gradient_steps, k).to_numpy()) == sac.gradient_steps(scfg, 64) == 16
-        assert int(sp.member(state.training.env_steps, k).to_numpy()) == 64
-        # evaluation: the initial policy's episodes are the same ones, the final scores close
-        for (_, ms), (_, ref) in zip(runs["curve"], solo["curve"]):
-            np.testing.assert_allclose(ms[k]["eval/episode_score"], ref["eval/episode_score"], rtol=1e-4)
-        for key in ("training/critic_loss", "training/actor_loss", "training/alpha", "training/buffer_current_size"):
-            np.testing.assert_allclose(runs["metrics"][k][key], solo["metrics"][key], rtol=1e-3)
+    k, s = 1, SEEDS[1]  # member 1 against its seed's solo run: a wrong index or another member's data shows
+    solo = runs["solo"][s]
+    # the same evaluation points (env steps) as Brax's loop
+    assert [st for st, _ in runs["curve"]] == [st for st, _ in solo["curve"]] == [0, 64]
+    mine = sp.member(params, k)
+    dist = rel_dist(mine, solo["params"])
+    assert dist < RTOL, (s, dist)
+    # the normaliser saw exactly Brax's number of observations; the same gradient steps
+    assert int(mine[0].count) == int(solo["params"][0].count) == 64 * 1
+    assert int(sp.member(state.training.gradient_steps, k).to_numpy()) == sac.gradient_steps(scfg, 64) == 16
+    assert int(sp.member(state.training.env_steps, k).to_numpy()) == 64
+    # evaluation: the initial policy's episodes are the same ones, the final scores close
+    for (_, ms), (_, ref) in zip(runs["curve"], solo["curve"]):
+        np.testing.assert_allclose(ms[k]["eval/episode_score"], ref["eval/episode_score"], rtol=1e-4)
+    for key in ("training/critic_loss", "training/actor_loss", "training/alpha", "training/buffer_current_size"):
+        np.testing.assert_allclose(runs["metrics"][k][key], solo["metrics"][key], rtol=1e-3)
     # not vacuous: another seed's member is far outside the bound
     assert rel_dist(sp.member(params, 0)[1], runs["solo"][SEEDS[1]]["params"][1]) > 30 * RTOL
 
