@@ -254,7 +254,9 @@ class PixelEnv(Env):
         reset)."""
         ctrl = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
         new = self._physics_step(data, ctrl)
-        terms = dict(self.reward_terms(data, new, ctrl))
+        # float32, not weak-typed (a term like ``where(c, 1.0, -1.0)`` is): the state a step returns has the types of
+        # the reset's, so a jitted step is not traced and compiled again on its own output
+        terms = {k: jnp.asarray(v).astype(jnp.float32) for k, v in self.reward_terms(data, new, ctrl).items()}
         fresh = {k: terms[k] for k in self.late_terms}
         for k in self.late_terms:
             terms[k] = jnp.zeros_like(terms[k]) if late is None else late[k]

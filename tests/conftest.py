@@ -17,6 +17,12 @@ _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfil
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
+# the flags the CLIs set (envs_mjx/xla_flags.py): XLA_FLAGS is part of the persistent cache's key, so with the same
+# flags a program built in a test and the same program built by a CLI subprocess compile once
+from envs_mjx import xla_flags  # noqa: E402
+
+xla_flags.apply()
+
 import jax  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", _CACHE)
@@ -75,3 +81,16 @@ def wait_for_checkpoint(proc, run_dir, timeout: float = 900, poll: float = 0.2) 
 def checkpoint_wait():
     """:func:`wait_for_checkpoint` for a test."""
     return wait_for_checkpoint
+
+
+# The costliest test files first (one worker's seconds per file: BENCHMARKS.md, "Test suite"). scripts/test.sh runs
+# xdist with --dist loadfile --no-loadscope-reorder: each worker takes whole files in this order, so the long files
+# start early and the two workers end together. The order within a file is kept; the rest stay in path order.
+COSTLIEST_FIRST = ("test_population.py", "test_sac_population.py", "test_transfer.py", "test_envs.py", "test_cli.py",
+                   "test_train.py", "test_physics.py", "test_probes.py", "test_networks.py", "test_maze.py",
+                   "test_rae.py", "test_host.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(COSTLIEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # a stable sort

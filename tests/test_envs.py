@@ -283,10 +283,15 @@ def test_contract_observations_auto_reset_and_declared_layout(bare):
         assert sizes["position"] == (len(offers.position),)
     zeros = jnp.zeros((B, vec.action_size))
     dones = []
+    first = s
     for _ in range(3):
         s = step(s, zeros)
         dones.append(np.asarray(s.done).tolist())
     assert dones == [[0, 0], [0, 0], [1, 0]]  # horizons 3 and 5: agent 0 was reset inside the step
+    # a step returns the reset's types (shapes, dtypes, weak types): the jitted step is not built again on its own
+    # output (a weak-typed reward term once cost the cheetah a second compile of its step)
+    types = lambda t: [(x.shape, x.dtype, jax.typeof(x).weak_type) for x in jax.tree.leaves(t)]  # noqa: E731
+    assert jax.tree.structure(s) == jax.tree.structure(first) and types(s) == types(first), name
     assert set(envs_mjx.base.EnvInfo.__required_keys__) <= set(s.info)  # the typed info, after resets too
     assert set(s.info["last"]) == set(envs_mjx.base.EpisodeCounters.__required_keys__)
     assert int(s.info["last"]["steps"][0]) == 3 and int(s.info["steps"][0]) == 0
