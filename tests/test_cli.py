@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pathlib
 import re
 import shlex
 import shutil
@@ -20,9 +21,6 @@ from xsrl_jax.checkpoint import Checkpointer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
-# a small XSRL (as tests/test_train.py): 2 agents, 64-step epochs; early stopping that stops at epoch 3 exactly
-SMALL = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=64", "video_every=0",
-         "tensorboard=false", "early_stopping.min_epochs=2", "early_stopping.patience=1", "early_stopping.rel_tol=1"]
 RAE_SMALL = ["num_envs=2", "rae.epoch_steps=64", "tensorboard=false", "progress=false", "early_stopping.enabled=false"]
 
 
@@ -96,11 +94,10 @@ def _refused(p, *words):
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    """A finished small run (resume=auto on a fresh run_dir starts it; early stopping ends it at epoch 3)."""
-    run_dir = tmp_path_factory.mktemp("cli") / "run"
-    p = _ok(_cli("train", run_dir, SMALL + ["resume=auto", "video_every=3", "video_steps=4"]))
-    return run_dir, p
+def trained(small_run):
+    """A finished small run (conftest.py's, by the training CLI: resume=auto on a fresh run_dir starts it; early
+    stopping ends it at epoch 3), its stderr and its overrides."""
+    return pathlib.Path(small_run.path), subprocess.CompletedProcess([], 0, "", small_run.stderr), small_run.args
 
 
 def test_config_errors_are_one_line_refusals_that_write_nothing(tmp_path):
@@ -132,7 +129,7 @@ def test_config_errors_are_one_line_refusals_that_write_nothing(tmp_path):
 
 
 def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(trained, tmp_path):
-    run_dir, p = trained
+    run_dir, p, small = trained
     summary = json.load(open(run_dir / "summary.json"))
     assert summary["stopped"] == "early_stopping" and summary["epochs"] == 3
     assert not os.path.exists(run_dir / ".hydra")  # Hydra writes nothing into run_dir
@@ -152,13 +149,13 @@ def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(train
         (["resume=true", "seed=1"], ["refusing to resume"]),  # another config
         (["resume=true", "algo.lr=0"], ["algo.lr=0"]),
     ]
-    for p, (_, words) in zip(_in_one_process([("train", run_dir, SMALL + args) for args, _ in cases]), cases):
+    for p, (_, words) in zip(_in_one_process([("train", run_dir, small + args) for args, _ in cases]), cases):
         _refused(p, *words)
     assert _tree_hash(run_dir) == before
 
 
 def test_a_corrupt_newest_checkpoint_names_the_last_intact_one_and_the_way_on(trained, tmp_path):
-    src, _ = trained
+    src, _, small = trained
     run_dir = tmp_path / "run"
     shutil.copytree(src, run_dir)
     ck = Checkpointer(str(run_dir / "checkpoints"))
@@ -171,7 +168,7 @@ def test_a_corrupt_newest_checkpoint_names_the_last_intact_one_and_the_way_on(tr
         f.seek(-1, os.SEEK_CUR)
         f.write(bytes([b[0] ^ 0xFF]))
     before = _tree_hash(run_dir)
-    cmd = SMALL + ["resume=true", "max_epochs=4", "early_stopping.enabled=false"]
+    cmd = small + ["resume=true", "max_epochs=4", "early_stopping.enabled=false"]
     msg = _refused(_cli("train", run_dir, cmd, timeout=300), "checksum mismatch", "epoch 2", "mv ")
     assert _tree_hash(run_dir) == before
     mv = shlex.split(re.search(r"\((mv [^)]*)\)", msg).group(1))  # the way on it names, then the same command
@@ -197,9 +194,9 @@ def _interrupt_after_first_checkpoint(proc, run_dir, wait):
 
 
 def test_ctrl_c_stops_at_once_keeps_the_last_epoch_and_resume_continues_bit_for_bit(trained, tmp_path, checkpoint_wait):
-    full, _ = trained
+    full, _, small = trained
     run_dir = tmp_path / "run"
-    proc = _start("train", run_dir, SMALL + ["progress=false"])
+    proc = _start("train", run_dir, small + ["progress=false"])
     waited, err = _interrupt_after_first_checkpoint(proc, run_dir, checkpoint_wait)
     assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
     assert waited < 20, waited  # not the end of the epoch in progress, nor of the run

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 
 import jax
 import numpy as np
@@ -158,30 +159,16 @@ def test_table4_reports_the_probes_next_to_the_sac_scores(tmp_path):
 
 # ------------------------------------------------------------------------------------- the learning test (CPU)
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
-LEARN_EPOCHS = 2
 MARGIN_UNTRAINED = 0.04
-LEARN = ["preset=quick", f"max_epochs={LEARN_EPOCHS}", "video_every=0", "recon_every=0", "tensorboard=false",
-         "progress=false", "early_stopping.enabled=false"]
-
-
-def _config(run_dir, overrides):
-    from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
-
-    with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
-        cfg = compose("config", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
-    return OmegaConf.to_container(cfg, resolve=True)
 
 
 @pytest.fixture(scope="module")
-def learned(tmp_path_factory):
-    """The learning test's XSRL run on the pendulum (the quick preset's networks and schedules, trained longer)."""
-    from xsrl_jax import train
-
+def learned(quick_run, tmp_path_factory):
+    """The learning test's XSRL run on the pendulum: the quick preset's first epochs through the training CLI
+    (conftest.py's run, shared with the CLI smoke test), copied here (the evaluation writes into it); its config."""
     run_dir = str(tmp_path_factory.mktemp("learn") / "pendulum_xsrl_s0")
-    cfg = _config(run_dir, LEARN)
-    train.run(cfg)
-    return run_dir, cfg
+    shutil.copytree(quick_run, run_dir)
+    return run_dir, json.load(open(os.path.join(run_dir, "config.json")))
 
 
 @pytest.mark.slow
@@ -201,14 +188,14 @@ def test_evaluate_prints_and_writes_the_probes_of_a_run(learned):
     last = [m for m in read_metrics(run_dir) if "probe/r2" in m][-1]
     assert rep["representations"]["XSRL"]["r2"] == pytest.approx(last["probe/r2"], abs=1e-6)
     assert set(probes.scalars(rep["representations"]["XSRL"])) <= set(last)
-    assert out["epoch"] == LEARN_EPOCHS and os.path.exists(os.path.join(run_dir, "eval.json"))
+    assert out["epoch"] == cfg["max_epochs"] and os.path.exists(os.path.join(run_dir, "eval.json"))
 
 
 @pytest.mark.slow
 def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
-    """The learning test: 2 epochs of the quick preset on the pendulum (4 agents, 512 steps; the epoch program
-    shared with the quick-preset smoke tests through the compilation cache) and XSRL's state's probe R^2 beats that
-    of the same run's untrained phi by MARGIN_UNTRAINED.
+    """The learning test: 2 epochs of the quick preset on the pendulum (4 agents, 512 steps; conftest.py's run of the
+    training CLI, which the CLI smoke test reads too) and XSRL's state's probe R^2 beats that of the same run's
+    untrained phi by MARGIN_UNTRAINED.
 
     Measured on the pendulum's default dynamics (PyBullet's link damping and hard limits), probe R^2 of the trained
     state after epochs 1..4 against the untrained phi of the seed: seed 0: 0.275 0.302 0.293 0.320 (untrained
@@ -226,7 +213,7 @@ def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
 
     run_dir, cfg = learned
     curve = [m["probe/r2"] for m in read_metrics(run_dir) if "probe/r2" in m]
-    assert len(curve) == LEARN_EPOCHS and all(math.isfinite(v) for v in curve)
+    assert len(curve) == cfg["max_epochs"] and all(math.isfinite(v) for v in curve)
     xcfg = runs.algo_config(cfg["algo"], int(cfg["num_envs"]))
     progs = train.programs(cfg["env"], xcfg)
     spec = xsrl.Spec(progs.venv.config.n_stack, progs.venv.action_size, progs.venv.config.image_size)

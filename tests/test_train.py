@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -55,16 +56,19 @@ def _leaves(run_dir, epoch):
     return [np.asarray(x) for x in jax.tree.leaves(carry)]
 
 
-def test_cli_quick_preset_smoke(tmp_path):
+def test_cli_quick_preset_smoke(quick_run, tmp_path):
+    """The quick preset through the training CLI (conftest.py's run, its first epochs), then the evaluation CLI."""
     run_dir = tmp_path / "quick"
-    _cli(["preset=quick", "max_epochs=1", "video_every=1", "video_steps=8"], run_dir)
+    shutil.copytree(quick_run, run_dir)  # the evaluation writes into the run directory
+    epochs = json.load(open(run_dir / "config.json"))["max_epochs"]
     metrics = read_metrics(str(run_dir))
-    assert len(metrics) == 1 and metrics[0]["step"] == 256
+    assert epochs >= 1 and [m["step"] for m in metrics] == [256 * (e + 1) for e in range(epochs)]
     for k in ("train/loss_next_obs", "test/next_frame_error", "pi/loss_inverse", "pi/r_lpb1", "pi/temperature",
               "pi/entropy1", "steps_per_s", "pi/R_pi2"):
-        assert np.isfinite(metrics[0][k]), k
+        assert all(np.isfinite(m[k]) for m in metrics), k
     assert os.path.exists(run_dir / "config.json") and os.path.exists(run_dir / "summary.json")
-    assert Checkpointer(str(run_dir / "checkpoints")).latest_step() == 1
+    assert json.load(open(run_dir / "summary.json"))["epochs"] == epochs
+    assert Checkpointer(str(run_dir / "checkpoints")).latest_step() == epochs
     assert any(f.startswith("reconstruction") for f in os.listdir(run_dir / "images"))
     assert any(f.endswith(".gif") for f in os.listdir(run_dir / "videos"))
     # evaluation CLI on the run
@@ -72,8 +76,8 @@ def test_cli_quick_preset_smoke(tmp_path):
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.load(open(run_dir / "eval.json"))
-    assert res["epoch"] == 1 and np.isclose(res["test_next_frame_error"], metrics[0]["test/next_frame_error"],
-                                            rtol=1e-4)
+    assert res["epoch"] == epochs and np.isclose(res["test_next_frame_error"], metrics[-1]["test/next_frame_error"],
+                                                 rtol=1e-4)
 
 
 def _not_called(*args, **kwargs):

@@ -21,9 +21,6 @@ from xsrl_jax import brax_compat, representations, sac, transfer, xsrl
 from xsrl_jax.representations import ReprEnv, ReprError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the small XSRL of tests/test_train.py (its compiled programs are shared through the persistent cache)
-SMALL = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=64", "video_every=0",
-         "progress=false", "tensorboard=false"]
 
 
 def _run(module_args, timeout=900):
@@ -35,13 +32,9 @@ def _run(module_args, timeout=900):
 
 
 @pytest.fixture(scope="module")
-def xsrl_run(tmp_path_factory):
-    """One epoch of the small XSRL on the pendulum (the CLI of xsrl_jax.train)."""
-    d = tmp_path_factory.mktemp("srl")
-    run_dir = d / "pendulum_xsrl_s0"
-    _run(["-m", "xsrl_jax.train", f"run_dir={run_dir}", f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}", *SMALL,
-          "max_epochs=1"])
-    return str(run_dir)
+def xsrl_run(small_run):
+    """A small XSRL run on the pendulum (conftest.py's, by the training CLI: 3 epochs)."""
+    return small_run.path
 
 
 def test_brax_compat_shim():
@@ -71,7 +64,8 @@ def test_xsrl_wrapper_carries_the_state_as_spec_6_3(xsrl_run):
     renv = ReprEnv(env, rep)
     loaded = representations.load_xsrl(xsrl_run, env)
     nets, xcfg, phi = loaded.nets, loaded.xcfg, loaded.carry.xsrl.phi
-    assert renv.observation_size == 20 and rep.meta["epoch"] == 1 and rep.meta["algo"] == "xsrl"
+    assert renv.observation_size == 20 and rep.meta["algo"] == "xsrl"
+    assert rep.meta["epoch"] == json.load(open(os.path.join(xsrl_run, "summary.json")))["epochs"] == 3
     o = lambda pix: xsrl.pixels_to_input(jnp.asarray(pix)[None])  # noqa: E731
 
     key = jax.random.PRNGKey(3)
@@ -259,7 +253,9 @@ def test_end_to_end_xsrl_transfer_table4(xsrl_run, tmp_path):
     assert p.returncode != 0 and "overwrite=true" in p.stderr
     # the report
     report_dir = tmp_path / "table4"
-    p = _run([os.path.join("scripts", "table4.py"), "--runs", str(runs), "--srl", str(os.path.dirname(xsrl_run)),
+    srl = tmp_path / "srl"  # the SRL runs' directory: this run alone
+    shutil.copytree(xsrl_run, srl / "pendulum_xsrl_s0")
+    p = _run([os.path.join("scripts", "table4.py"), "--runs", str(runs), "--srl", str(srl),
               "--out", str(report_dir), "--reps", "200"])
     assert "| XSRL |" in p.stdout and "Figure 4" in p.stdout
     for f in ("table4.md", "table4.json", "fig7_learning_curves.png", "fig4_prediction_error.png"):
