@@ -97,7 +97,7 @@ def training_networks(n_stack, s, a, beta_hidden=(128, 256, 32), impl="auto", ke
     (one policy of the stacked ones)."""
     cfg = xsrl.XSRLConfig(state_dim=s, beta_hidden=tuple(beta_hidden), impl=impl)
     spec = xsrl.Spec(n_stack=n_stack, action_dim=a)
-    st = jax.jit(lambda k: xsrl.init(cfg, spec, k))(key)  # as training runs it: one program, not op by op
+    st = xsrl.init(cfg, spec, key)
     params = {**st.phi, "omega": st.omega, "inverse": st.iota, "policy": jax.tree.map(lambda x: x[0], st.pi)}
     return xsrl.make_nets(cfg, spec), params
 
