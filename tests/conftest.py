@@ -9,6 +9,7 @@ import contextlib
 import dataclasses
 import fcntl
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -53,8 +54,6 @@ def shared_run(name: str, make) -> str:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not os.path.exists(done):
             if os.path.exists(path):  # a make that failed in another worker: start again
-                import shutil
-
                 shutil.rmtree(path)
             make(path)
             open(done, "w").close()
@@ -62,6 +61,18 @@ def shared_run(name: str, make) -> str:
 
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _train_cli(run_dir: str, args: list[str]) -> subprocess.CompletedProcess:
+    """``python -m xsrl_jax.train run_dir=... testset_dir=<this run's> *args``, which must succeed."""
+    cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={run_dir}",
+           f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}", *args]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1800)
+    if p.returncode != 0:
+        raise AssertionError(f"{cmd} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
+    return p
+
+
 QUICK_EPOCHS = 2
 QUICK_RUN = ["preset=quick", f"max_epochs={QUICK_EPOCHS}", f"video_every={QUICK_EPOCHS}", "video_steps=8"]
 
@@ -71,15 +82,7 @@ def quick_run() -> str:
     """The quick preset's first ``QUICK_EPOCHS`` epochs on the pendulum, trained by the training CLI as a user runs
     it (``python -m xsrl_jax.train preset=quick ...``), once per pytest run: the CLI smoke test
     (tests/test_train.py) and the probes' learning test (tests/test_probes.py) read it."""
-
-    def make(path):
-        cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={path}",
-               f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}", *QUICK_RUN]
-        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1800)
-        if p.returncode != 0:
-            raise AssertionError(f"{cmd} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
-
-    return shared_run("quick", make)
+    return shared_run("quick", lambda path: _train_cli(path, QUICK_RUN))
 
 
 # a small XSRL: 2 agents (one per policy), 64-step epochs, policy updates every 32 steps; early stopping that stops at
@@ -105,13 +108,8 @@ def small_run() -> SharedRun:
     extra = ["resume=auto", "video_every=3", "video_steps=4"]
 
     def make(path):
-        cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={path}",
-               f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}", *SMALL_RUN, *extra]
-        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1800)
-        if p.returncode != 0:
-            raise AssertionError(f"{cmd} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
         with open(path + ".stderr", "w") as f:
-            f.write(p.stderr)
+            f.write(_train_cli(path, SMALL_RUN + extra).stderr)
 
     path = shared_run("small", make)
     return SharedRun(path, list(SMALL_RUN), open(path + ".stderr").read())
