@@ -129,7 +129,9 @@ def test_config_errors_are_one_line_refusals_that_write_nothing(tmp_path):
 
 
 def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(trained, tmp_path):
-    run_dir, p, small = trained
+    shared, p, small = trained
+    run_dir = tmp_path / "run"  # a copy: a refused command that wrote would not reach the other tests' run
+    shutil.copytree(shared, run_dir)
     summary = json.load(open(run_dir / "summary.json"))
     assert summary["stopped"] == "early_stopping" and summary["epochs"] == 3
     assert not os.path.exists(run_dir / ".hydra")  # Hydra writes nothing into run_dir

@@ -168,7 +168,9 @@ def learned(quick_run, tmp_path_factory):
     (conftest.py's run, shared with the CLI smoke test), copied here (the evaluation writes into it); its config."""
     run_dir = str(tmp_path_factory.mktemp("learn") / "pendulum_xsrl_s0")
     shutil.copytree(quick_run, run_dir)
-    return run_dir, json.load(open(os.path.join(run_dir, "config.json")))
+    cfg = json.load(open(os.path.join(run_dir, "config.json")))
+    assert cfg["max_epochs"] == 2  # the margin below was measured after epoch 2
+    return run_dir, cfg
 
 
 @pytest.mark.slow

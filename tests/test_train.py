@@ -62,7 +62,7 @@ def test_cli_quick_preset_smoke(quick_run, tmp_path):
     shutil.copytree(quick_run, run_dir)  # the evaluation writes into the run directory
     epochs = json.load(open(run_dir / "config.json"))["max_epochs"]
     metrics = read_metrics(str(run_dir))
-    assert epochs >= 1 and [m["step"] for m in metrics] == [256 * (e + 1) for e in range(epochs)]
+    assert epochs == 2 and [m["step"] for m in metrics] == [256, 512]  # max_epochs=2 over the preset's 3
     for k in ("train/loss_next_obs", "test/next_frame_error", "pi/loss_inverse", "pi/r_lpb1", "pi/temperature",
               "pi/entropy1", "steps_per_s", "pi/R_pi2"):
         assert all(np.isfinite(m[k]) for m in metrics), k

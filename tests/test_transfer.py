@@ -253,8 +253,8 @@ def test_end_to_end_xsrl_transfer_table4(xsrl_run, tmp_path):
     assert p.returncode != 0 and "overwrite=true" in p.stderr
     # the report
     report_dir = tmp_path / "table4"
-    srl = tmp_path / "srl"  # the SRL runs' directory: this run alone
-    shutil.copytree(xsrl_run, srl / "pendulum_xsrl_s0")
+    srl = tmp_path / "srl"  # an SRL runs' directory holding a copy of the run (found by --srl, the original by the
+    shutil.copytree(xsrl_run, srl / "pendulum_xsrl_s0")  # transfer result's repr_meta)
     p = _run([os.path.join("scripts", "table4.py"), "--runs", str(runs), "--srl", str(srl),
               "--out", str(report_dir), "--reps", "200"])
     assert "| XSRL |" in p.stdout and "Figure 4" in p.stdout
@@ -264,4 +264,6 @@ def test_end_to_end_xsrl_transfer_table4(xsrl_run, tmp_path):
     cell = rep["table"]["cells"]["pendulum/XSRL"]
     assert cell["n"] == 1 and np.isclose(cell["mean"], res["final_score_normalised"])
     assert np.isclose(cell["iqm"], cell["mean"]) and cell["iqm_ci"][0] <= cell["iqm"] <= cell["iqm_ci"][1]
-    assert rep["srl"][0]["label"] == "XSRL" and np.isfinite(rep["srl"][0]["final"])
+    assert sorted(r["dir"] for r in rep["srl"]) == sorted([str(srl / "pendulum_xsrl_s0"), os.path.abspath(xsrl_run)])
+    assert all(r["label"] == "XSRL" and np.isfinite(r["final"]) for r in rep["srl"])
+    assert rep["srl"][0]["final"] == rep["srl"][1]["final"]  # the same run twice
