@@ -15,8 +15,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-
 from xsrl_jax.checkpoint import Checkpointer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -93,13 +91,6 @@ def _refused(p, *words):
     return msg
 
 
-@pytest.fixture(scope="module")
-def trained(small_run):
-    """A finished small run (conftest.py's, by the training CLI: resume=auto on a fresh run_dir starts it; early
-    stopping ends it at epoch 3), its stderr and its overrides."""
-    return pathlib.Path(small_run.path), subprocess.CompletedProcess([], 0, "", small_run.stderr), small_run.args
-
-
 def test_config_errors_are_one_line_refusals_that_write_nothing(tmp_path):
     run_dir = tmp_path / "new"
     cases = [(("train", run_dir, args), words) for args, words in [
@@ -128,10 +119,11 @@ def test_config_errors_are_one_line_refusals_that_write_nothing(tmp_path):
     assert not os.path.exists(run_dir)
 
 
-def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(trained, tmp_path):
-    shared, p, small = trained
+def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(small_run, tmp_path):
+    """On conftest.py's small run (by the training CLI: resume=auto on a fresh run_dir starts it; early stopping
+    ends it at epoch 3): its log and progress line, then refused commands on a copy of it."""
     run_dir = tmp_path / "run"  # a copy: a refused command that wrote would not reach the other tests' run
-    shutil.copytree(shared, run_dir)
+    shutil.copytree(small_run.path, run_dir)
     summary = json.load(open(run_dir / "summary.json"))
     assert summary["stopped"] == "early_stopping" and summary["epochs"] == 3
     assert not os.path.exists(run_dir / ".hydra")  # Hydra writes nothing into run_dir
@@ -139,7 +131,7 @@ def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(train
     assert log.startswith("command: python -m xsrl_jax.train") and "epoch 3/3" in log and "stopped (early_stopping)" \
         in log
     # the progress line: epochs until the early stopping horizon (3 from the start), an ETA, what happens after 100 %
-    err = p.stderr.replace("\r", "\n")
+    err = small_run.stderr.replace("\r", "\n")
     assert "epochs until early stopping" in err and "0/3" in err and "3/3" in err and "<" in err
     after = err[err.index("3/3"):]
     for word in ("now=video", "now=checkpoint", "now=summary"):
@@ -151,13 +143,14 @@ def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(train
         (["resume=true", "seed=1"], ["refusing to resume"]),  # another config
         (["resume=true", "algo.lr=0"], ["algo.lr=0"]),
     ]
-    for p, (_, words) in zip(_in_one_process([("train", run_dir, small + args) for args, _ in cases]), cases):
+    for p, (_, words) in zip(_in_one_process([("train", run_dir, small_run.args + args) for args, _ in cases]),
+                             cases):
         _refused(p, *words)
     assert _tree_hash(run_dir) == before
 
 
-def test_a_corrupt_newest_checkpoint_names_the_last_intact_one_and_the_way_on(trained, tmp_path):
-    src, _, small = trained
+def test_a_corrupt_newest_checkpoint_names_the_last_intact_one_and_the_way_on(small_run, tmp_path):
+    src = pathlib.Path(small_run.path)
     run_dir = tmp_path / "run"
     shutil.copytree(src, run_dir)
     ck = Checkpointer(str(run_dir / "checkpoints"))
@@ -170,7 +163,7 @@ def test_a_corrupt_newest_checkpoint_names_the_last_intact_one_and_the_way_on(tr
         f.seek(-1, os.SEEK_CUR)
         f.write(bytes([b[0] ^ 0xFF]))
     before = _tree_hash(run_dir)
-    cmd = small + ["resume=true", "max_epochs=4", "early_stopping.enabled=false"]
+    cmd = small_run.args + ["resume=true", "max_epochs=4", "early_stopping.enabled=false"]
     msg = _refused(_cli("train", run_dir, cmd, timeout=300), "checksum mismatch", "epoch 2", "mv ")
     assert _tree_hash(run_dir) == before
     mv = shlex.split(re.search(r"\((mv [^)]*)\)", msg).group(1))  # the way on it names, then the same command
@@ -195,10 +188,11 @@ def _interrupt_after_first_checkpoint(proc, run_dir, wait):
     return time.time() - t0, err
 
 
-def test_ctrl_c_stops_at_once_keeps_the_last_epoch_and_resume_continues_bit_for_bit(trained, tmp_path, checkpoint_wait):
-    full, _, small = trained
+def test_ctrl_c_stops_at_once_keeps_the_last_epoch_and_resume_continues_bit_for_bit(small_run, tmp_path,
+                                                                                       checkpoint_wait):
+    full = pathlib.Path(small_run.path)
     run_dir = tmp_path / "run"
-    proc = _start("train", run_dir, small + ["progress=false"])
+    proc = _start("train", run_dir, small_run.args + ["progress=false"])
     waited, err = _interrupt_after_first_checkpoint(proc, run_dir, checkpoint_wait)
     assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
     assert waited < 20, waited  # not the end of the epoch in progress, nor of the run
