@@ -400,27 +400,31 @@ class PixelEnv(Env):
         cfg = self.config
         ctrl = jnp.clip(action, -1.0, 1.0)
 
-        def physics(carry, render):
+        pre = cfg.action_repeat - cfg.n_stack  # the frames of the first repeats are discarded (spec 2.2)
+        size = cfg.image_size
+
+        def physics(carry, i):
+            # one scan over the decision's physics steps (one copy of the physics in the program, not one per
+            # phase): the first ``pre`` steps add their progress to the carry, the last ``n_stack`` render
             data, late, progress = carry
             data, terms, late = self.physics_step(data, ctrl, late)
             reward = sum(terms.values())
-            if not render:  # the stacked steps' progress is summed below (in the order of the original code)
-                progress = progress + terms.get("progress", jnp.zeros(()))
-            out = {"terms": terms, "progress": terms.get("progress", jnp.zeros(()))}
+            step_progress = terms.get("progress", jnp.zeros(()))
+            # the stacked steps' progress is summed below (in the order of the original code)
+            progress = jnp.where(i < pre, progress + step_progress, progress) if pre else progress
+            if pre and cfg.pixels:
+                frame = jax.lax.cond(i >= pre, self.render, lambda d: jnp.zeros((3, size, size), jnp.uint8), data)
+            else:
+                frame = self.render(data)
+            out = {"terms": terms, "progress": step_progress, "reward": reward, "frame": frame}
             if trace:
                 out.update(qpos=data.qpos, qvel=data.qvel)
-            if render:
-                out["frame"] = self.render(data)
-            return (data, late, progress), (reward, out)
+            return (data, late, progress), out
 
         carry = (state.pipeline_state, state.info["late_terms"], jnp.zeros((), jnp.float32))
-        outs = []
-        if cfg.action_repeat > cfg.n_stack:  # the frames of the first repeats are discarded (spec 2.2)
-            carry, (_, pre) = jax.lax.scan(lambda c, _: physics(c, False), carry, None,
-                                           length=cfg.action_repeat - cfg.n_stack)
-            outs.append(pre)
-        carry, (rewards, stacked) = jax.lax.scan(lambda c, _: physics(c, True), carry, None, length=cfg.n_stack)
-        outs.append(stacked)
+        carry, steps_out = jax.lax.scan(physics, carry, jnp.arange(cfg.action_repeat))
+        stacked = jax.tree.map(lambda x: x[pre:], steps_out)
+        rewards = stacked["reward"]
         data, late, progress = carry
         progress = progress + stacked["progress"].sum()
         frames = stacked["frame"]
@@ -455,9 +459,7 @@ class PixelEnv(Env):
                             done=done.astype(jnp.float32), info=info)
         if not trace:
             return new, {}
-        out = {k: jnp.concatenate([o[k] for o in outs]) for k in ("qpos", "qvel")}
-        out["reward_terms"] = {k: jnp.concatenate([o["terms"][k] for o in outs]) for k in terms}
-        return new, out
+        return new, {"qpos": steps_out["qpos"], "qvel": steps_out["qvel"], "reward_terms": steps_out["terms"]}
 
 
 @functools.lru_cache(maxsize=None)

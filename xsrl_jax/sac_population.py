@@ -24,6 +24,7 @@ keys), ``prefill`` (the warm-up transitions), ``epoch`` (the env and gradient st
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import os
@@ -117,8 +118,26 @@ class Programs:
     steps: Steps
 
 
+PROGRAMS_KEPT = 4  # population programs kept per process (one per distinct program key, SAC config and final episodes)
+_programs: collections.OrderedDict = collections.OrderedDict()
+
+
 def make_programs(renv: ReprEnv, scfg: SACConfig, final_episodes: int | None = None) -> Programs:
-    """The population programs of Brax SAC on ``renv`` (its representation's parameters given per member)."""
+    """The population programs of Brax SAC on ``renv`` (its representation's parameters given per member), built
+    once per process for each :func:`program_key`, SAC config and ``final_episodes``: another population of the
+    same program (other seeds, other frozen parameters, the next job) reuses their traces and compiled code. The
+    last ``PROGRAMS_KEPT`` are kept."""
+    key = (program_key(renv), repr(scfg), final_episodes)
+    if key in _programs:
+        _programs.move_to_end(key)
+        return _programs[key]
+    progs = _programs[key] = _build_programs(renv, scfg, final_episodes)
+    while len(_programs) > PROGRAMS_KEPT:
+        _programs.popitem(last=False)
+    return progs
+
+
+def _build_programs(renv: ReprEnv, scfg: SACConfig, final_episodes: int | None) -> Programs:
     steps = Steps.of(scfg)
     obs_size, action_size = renv.observation_size, renv.action_size
     episode_length = renv.horizon

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import functools
+import json
 import os
 from typing import Callable
 
@@ -41,10 +42,9 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
     options.update(srl_horizon=decisions + 1, task_horizon=decisions + 1)  # one episode holds the whole path
     # the actions are checked here, on the host: a range check inside jit is a host callback, and JAX's persistent
     # cache keeps no program with one, so every process would compile this step again
-    env = envs_mjx.make(name, mode=script.mode, check_actions=False, **options)
+    env, reset, step = _scripted_env(name, script.mode, json.dumps(options, sort_keys=True))
     policy = env.offers.testset.controller
-    step = jax.jit(env.step)
-    state = jax.jit(env.reset)(jax.random.PRNGKey(seed))
+    state = reset(jax.random.PRNGKey(seed))
     obs, acts, meas = [np.asarray(state.obs["pixels"])], [], [np.asarray(state.obs["ground_truth"])]
     for t in range(decisions):
         a = np.asarray(policy(np.asarray(state.obs["ground_truth"]), t), np.float32)
@@ -59,6 +59,14 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
         meas.append(np.asarray(state.obs["ground_truth"]))
     return {"observations": np.stack(obs), "actions": np.stack(acts).astype(np.float32),
             "measures": np.stack(meas).astype(np.float32), "env": np.asarray(name), "seed": np.asarray(seed)}
+
+
+@functools.lru_cache(maxsize=4)
+def _scripted_env(name: str, mode: str, options_json: str) -> tuple:
+    """The env of a test-set script and its jitted reset and step, built once per process: the probe set's
+    rollouts (one file per seed) reuse them instead of tracing the env again for each."""
+    env = envs_mjx.make(name, mode=mode, check_actions=False, **json.loads(options_json))
+    return env, jax.jit(env.reset), jax.jit(env.step)
 
 
 def load_or_make_testset(name: str, directory: str, options: dict | None = None,
