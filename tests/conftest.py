@@ -85,11 +85,69 @@ def quick_run() -> str:
     return shared_run("quick", lambda path: _train_cli(path, QUICK_RUN))
 
 
-# a small XSRL: 2 agents (one per policy), 64-step epochs, policy updates every 32 steps; early stopping that stops at
-# epoch 3 exactly
-SMALL_RUN = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=64", "video_every=0",
-             "tensorboard=false", "early_stopping.min_epochs=2", "early_stopping.patience=1",
-             "early_stopping.rel_tol=1"]
+# The tests' one small XSRL on the pendulum, for every test that trains one (in process, as a population or by the
+# CLI): 4 agents (two per policy), 16-step epochs, intrinsic sampling every 2 steps, policy updates every 8, the
+# convolutions as matmuls (impl=matmul: the formulation a population takes on CPU for impl=auto, so that a
+# population's member and the solo run compute the same formulas, tests/test_population.py). One configuration:
+# its programs (init, epoch, evaluation) compile once per pytest run, in process or in a CLI subprocess.
+XSRL_SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epoch_steps=16", "video_every=0",
+              "progress=false", "tensorboard=false", "early_stopping.enabled=false", "algo.impl=matmul"]
+# the tests' small RAE on the pendulum: 2 agents, 8-step epochs, no probes, the convolutions as matmuls
+RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
+             "probe_every=0", "rae.impl=matmul"]
+# XSRL_SMALL with its progress line and early stopping that stops at epoch 3 exactly
+SMALL_RUN = [o for o in XSRL_SMALL if not o.startswith(("progress=", "early_stopping."))] + [
+    "early_stopping.min_epochs=2", "early_stopping.patience=1", "early_stopping.rel_tol=1"]
+
+
+def hydra_config(run_dir, overrides: list, module: str = "xsrl_jax.conf", name: str = "config") -> dict:
+    """The resolved config of a CLI's Hydra tree (``module``, its primary config ``name``) for ``run_dir``, this
+    pytest run's test sets and ``overrides``, as the CLI would build it."""
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    if module == "xsrl_jax.conf_transfer":
+        from xsrl_jax import config, rae
+
+        config.register()
+        rae.register_resolvers()
+    with initialize_config_module(module, version_base="1.3"):
+        cfg = compose(name, overrides=[f"run_dir={run_dir}", f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}",
+                                       *overrides])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def xsrl_config(run_dir, overrides: list) -> dict:
+    """The training CLI's resolved config (``python -m xsrl_jax.train``) for ``run_dir`` and ``overrides``."""
+    return hydra_config(run_dir, overrides)
+
+
+def run_leaves(run_dir, epoch: int) -> list:
+    """The leaves (numpy arrays) of the carry a training run directory's checkpoint of ``epoch`` holds."""
+    import json
+
+    import jax
+    import numpy as np
+
+    from xsrl_jax import host, runs, train, xsrl
+    from xsrl_jax.checkpoint import Checkpointer
+
+    cfg = json.load(open(os.path.join(run_dir, "config.json")))
+    xcfg = runs.algo_config(cfg["algo"], cfg["num_envs"])
+    if cfg["env"]["name"] in host.HOST_ENVS:
+        venv = runs.make_env(cfg["env"], cfg["num_envs"])
+        template = host.init_carry(venv, xcfg, xsrl.Spec(venv.config.n_stack, venv.action_size),
+                                   jax.random.PRNGKey(0))
+        venv.close()
+    else:
+        template = train.programs(cfg["env"], xcfg).init(jax.random.PRNGKey(0))
+    carry, _ = Checkpointer(os.path.join(run_dir, "checkpoints")).restore(template, step=epoch)
+    return [np.asarray(x) for x in jax.tree.leaves(carry)]
+
+
+def rae_config(run_dir, overrides: list) -> dict:
+    """The RAE CLI's resolved config (``python -m xsrl_jax.rae``) for ``run_dir`` and ``overrides``."""
+    return hydra_config(run_dir, overrides, "xsrl_jax.conf_transfer", "rae")
 
 
 @dataclasses.dataclass(frozen=True)

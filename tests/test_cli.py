@@ -15,11 +15,13 @@ import subprocess
 import sys
 import time
 
+from conftest import RAE_SMALL
 from xsrl_jax.checkpoint import Checkpointer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
-RAE_SMALL = ["num_envs=2", "rae.epoch_steps=64", "tensorboard=false", "progress=false", "early_stopping.enabled=false"]
+# conftest.py's small RAE, for long enough that a Ctrl-C after its first checkpoint lands before its end
+RAE_RUN = RAE_SMALL + ["max_epochs=4"]
 
 
 def _cmd(program, run_dir, args):
@@ -212,11 +214,11 @@ def test_ctrl_c_stops_at_once_keeps_the_last_epoch_and_resume_continues_bit_for_
 
 def test_rae_ctrl_c_and_resume_auto(tmp_path, checkpoint_wait):
     run_dir = tmp_path / "rae"
-    proc = _start("rae", run_dir, RAE_SMALL + ["max_epochs=3", "resume=auto"])
+    proc = _start("rae", run_dir, RAE_RUN + ["resume=auto"])
     waited, err = _interrupt_after_first_checkpoint(proc, run_dir, checkpoint_wait)
     assert proc.returncode == 130 and "Traceback" not in err and "resume=true" in err, err[-3000:]
     kept = Checkpointer(str(run_dir / "checkpoints")).latest_step()
-    p = _ok(_cli("rae", run_dir, RAE_SMALL + ["max_epochs=3", "resume=auto"]))  # auto: continues it
+    p = _ok(_cli("rae", run_dir, RAE_RUN + ["resume=auto"]))  # auto: continues it
     s = json.load(open(run_dir / "summary.json"))
-    assert kept is not None and s["epochs"] == 3 and len(s["loss_history"]) == 3
+    assert kept is not None and s["epochs"] == 4 and len(s["loss_history"]) == 4
     assert "resumed at epoch" in open(run_dir / "rae.log").read() and "Traceback" not in p.stderr

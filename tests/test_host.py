@@ -7,16 +7,17 @@ import json
 import numpy as np
 import pytest
 
-from test_train import SMALL, _config, _leaves
+from conftest import run_leaves, xsrl_config
 from xsrl_jax import evaluate, host, runs, train
 
-TINY = [o for o in SMALL if not o.startswith("algo.epoch_steps")] + ["algo.epoch_steps=32", "env=maze_bullet",
-                                                                      "eval_every=0", "recon_every=0"]
+# 2 agents (one per policy), 32-step epochs, policy updates every 32 steps
+TINY = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=32", "video_every=0",
+        "progress=false", "tensorboard=false", "env=maze_bullet", "eval_every=0", "recon_every=0"]
 
 
 def test_maze_bullet_trains_never_bumps_and_resumes_exactly(tmp_path):
     a, b = str(tmp_path / "a"), str(tmp_path / "b")
-    full = train.run(_config(a, TINY + ["max_epochs=2"]))
+    full = train.run(xsrl_config(a, TINY + ["max_epochs=2"]))
     assert full["epochs"] == 2 and np.isfinite(full["final_loss"])
     rows = [json.loads(x) for x in open(tmp_path / "a" / "metrics.jsonl")]
     assert sum(r.get("bump/unresolved", 0) for r in rows) == 0  # colliding actions were re-drawn
@@ -27,12 +28,12 @@ def test_maze_bullet_trains_never_bumps_and_resumes_exactly(tmp_path):
         out = evaluate.evaluate_run(a)
     assert out["epoch"] == 2 and out["test_next_frame_error"] == full["test_next_frame_error"]
     # one epoch, then a new process-like start that resumes: the PyBullet envs come back from the checkpoint
-    train.run(_config(b, TINY + ["max_epochs=1"]))
+    train.run(xsrl_config(b, TINY + ["max_epochs=1"]))
     with pytest.MonkeyPatch.context() as mp:  # the resume restores over a template: no env reset, no fresh carry
         mp.setattr(host, "init_carry", lambda *a, **k: pytest.fail("the resume computed a fresh carry"))
-        resumed = train.run(_config(b, TINY + ["max_epochs=2", "resume=true"]))
+        resumed = train.run(xsrl_config(b, TINY + ["max_epochs=2", "resume=true"]))
     assert resumed["loss_history"] == full["loss_history"]
-    for x, y in zip(_leaves(a, 2), _leaves(b, 2)):
+    for x, y in zip(run_leaves(a, 2), run_leaves(b, 2)):
         np.testing.assert_array_equal(x, y)
 
 

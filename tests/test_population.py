@@ -12,20 +12,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import config, population, population_rae, rae, representations, runs, train
+from conftest import RAE_SMALL, XSRL_SMALL, rae_config, xsrl_config
+from xsrl_jax import population, population_rae, rae, representations, runs, train
 from xsrl_jax.checkpoint import Checkpointer
 from xsrl_jax.logging import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py
-# a small XSRL: 4 agents (two per policy), 16-step epochs, intrinsic sampling every 2 steps, policy updates every 8
-# (impl=matmul: the convolutions as matmuls, the formulation a population takes on CPU for impl=auto, so member k
-# and the solo run compute the same formulas; see below)
-SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epoch_steps=16", "video_every=0",
-         "progress=false", "tensorboard=false", "early_stopping.enabled=false", "algo.impl=matmul"]
 ENV = {"name": "pendulum", "options": {}}
-XCFG = runs.algo_config({"name": "xsrl", "pi_batch_size": 8, "min_pi_update": 8, "epoch_steps": 16,
-                         "impl": "matmul"}, 4)
+_SMALL = xsrl_config("unused", XSRL_SMALL)  # conftest.py's small XSRL (4 agents, 16-step epochs, impl=matmul)
+XCFG = runs.algo_config(_SMALL["algo"], _SMALL["num_envs"])
 # vmap batches the members' matmuls, whose sums may run in another order: member k and the solo run of the same
 # formulation may differ by float32 rounding, which the recurrent state, the Adam steps and the policies' actions
 # (hence the physics) amplify over an epoch. Measured on a 2-core CPU after one 16-step epoch: the losses equal, the
@@ -36,15 +32,6 @@ XCFG = runs.algo_config({"name": "xsrl", "pi_batch_size": 8, "min_pi_update": 8,
 # to 1.1e-3 (alpha's conv5 kernel): the decoder's gradient differs by ~1.7e-6 between formulations, and Adam's
 # normalised first steps turn rounding-level gradients of either sign into full-size steps.
 LOSS_RTOL, PARAM_RTOL = 1e-5, 1e-5
-
-
-def _config(run_dir, overrides):
-    from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
-
-    with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
-        cfg = compose("config", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
-    return OmegaConf.to_container(cfg, resolve=True)
 
 
 def _np(tree):
@@ -110,12 +97,12 @@ def _files(run_dir):
 def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member(tmp_path):
     def cfgs(root, **over):
         extra = [f"{k}={v}" for k, v in over.items()]
-        return [_config(root / f"s{s}", SMALL + [f"seed={s}", *extra]) for s in (0, 1)]
+        return [xsrl_config(root / f"s{s}", XSRL_SMALL + [f"seed={s}", *extra]) for s in (0, 1)]
 
     full = population.run(cfgs(tmp_path / "full", max_epochs=2))
     assert [s["epochs"] for s in full] == [2, 2] and all(s["stopped"] == "max_epochs" for s in full)
     # member 0's directory is the solo run's of seed 0: the same files, the same numbers (to float32 rounding)
-    solo = train.run(_config(tmp_path / "solo", SMALL + ["seed=0", "max_epochs=2"]))
+    solo = train.run(xsrl_config(tmp_path / "solo", XSRL_SMALL + ["seed=0", "max_epochs=2"]))
     assert _files(tmp_path / "full" / "s0") == _files(tmp_path / "solo")
     assert json.load(open(tmp_path / "full" / "s0" / "config.json")) == {
         **json.load(open(tmp_path / "solo" / "config.json")), "run_dir": str(tmp_path / "full" / "s0")}
@@ -152,7 +139,7 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
 def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tmp_path):
     """The documented command (seeds= x algos=), as a user runs it: one run directory per member."""
     root = tmp_path / "pop"
-    base = [sys.executable, "-m", "xsrl_jax.train", "env=pendulum", f"testset_dir={TESTSETS}", *SMALL]
+    base = [sys.executable, "-m", "xsrl_jax.train", "env=pendulum", f"testset_dir={TESTSETS}", *XSRL_SMALL]
     bad = subprocess.run(base + ["seeds=[0,x]", f"run_dir={root}"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "'x' is not a seed" in bad.stderr and "Traceback" not in bad.stderr
     assert not root.exists()  # a refused command writes nothing
@@ -177,22 +164,6 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
 
 
 # ------------------------------------------------------------------------------------------------------- RAE
-# a small RAE: 2 agents, 8-step epochs
-RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
-             "probe_every=0", "rae.impl=matmul"]
-
-
-def _rae_config(run_dir, overrides):
-    from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
-
-    config.register()
-    rae.register_resolvers()
-    with initialize_config_module("xsrl_jax.conf_transfer", version_base="1.3"):
-        cfg = compose("rae", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
-    return OmegaConf.to_container(cfg, resolve=True)
-
-
 def _worst_leaf(a, b):
     """The largest relative norm of a leaf's difference (leaves of norm 0 in ``b``: the absolute norm), and its
     path."""
@@ -207,7 +178,7 @@ def _worst_leaf(a, b):
 
 def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp_path):
     seeds, epochs = (0, 1), 3
-    cfgs = [_rae_config(tmp_path / "pop" / f"s{s}", RAE_SMALL + [f"seed={s}", f"max_epochs={epochs}"]) for s in seeds]
+    cfgs = [rae_config(tmp_path / "pop" / f"s{s}", RAE_SMALL + [f"seed={s}", f"max_epochs={epochs}"]) for s in seeds]
     rcfg = rae.rae_config(cfgs[0]["rae"], 2)
     g = population_rae.group_programs(cfgs[0]["env"], rcfg)
     pop = g.init(population.seed_keys(seeds))
@@ -234,7 +205,7 @@ def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp
     # 3 epochs (24 Adam steps) the test-set reconstruction error stays within the same bound
     out = population_rae.run(cfgs)
     assert [s["epochs"] for s in out] == [epochs, epochs] and all(s["stopped"] == "max_epochs" for s in out)
-    ref = rae.run(_rae_config(tmp_path / "solo", RAE_SMALL + ["seed=0", f"max_epochs={epochs}"]))
+    ref = rae.run(rae_config(tmp_path / "solo", RAE_SMALL + ["seed=0", f"max_epochs={epochs}"]))
     assert _files(tmp_path / "pop" / "s0") == _files(tmp_path / "solo")
     assert json.load(open(tmp_path / "pop" / "s0" / "config.json")) == {
         **json.load(open(tmp_path / "solo" / "config.json")), "run_dir": str(tmp_path / "pop" / "s0")}

@@ -13,47 +13,19 @@ import jax
 import numpy as np
 import pytest
 
-from xsrl_jax import evaluate, host, runs, train, xsrl
+from conftest import XSRL_SMALL, run_leaves, xsrl_config
+from xsrl_jax import evaluate, runs, train
 from xsrl_jax.checkpoint import Checkpointer, CheckpointError
 from xsrl_jax.logging import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
-# a small XSRL: 2 agents (one per policy), 64-step epochs, policy updates every 32 steps
-SMALL = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=64", "video_every=0",
-         "progress=false", "tensorboard=false"]
-
-
 def _cli(args, run_dir, check=True, timeout=900):
     cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *args]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     if check and p.returncode != 0:
         raise AssertionError(f"{cmd} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
     return p
-
-
-def _config(run_dir, overrides):
-    """The resolved Hydra config for ``overrides``, as the CLI would build it."""
-    from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
-
-    with initialize_config_module("xsrl_jax.conf", version_base="1.3"):
-        cfg = compose("config", overrides=[f"run_dir={run_dir}", f"testset_dir={TESTSETS}", *overrides])
-    return OmegaConf.to_container(cfg, resolve=True)
-
-
-def _leaves(run_dir, epoch):
-    cfg = json.load(open(os.path.join(run_dir, "config.json")))
-    xcfg = runs.algo_config(cfg["algo"], cfg["num_envs"])
-    if cfg["env"]["name"] in host.HOST_ENVS:
-        venv = runs.make_env(cfg["env"], cfg["num_envs"])
-        template = host.init_carry(venv, xcfg, xsrl.Spec(venv.config.n_stack, venv.action_size),
-                                   jax.random.PRNGKey(0))
-        venv.close()
-    else:
-        template = train.programs(cfg["env"], xcfg).init(jax.random.PRNGKey(0))
-    carry, _ = Checkpointer(os.path.join(run_dir, "checkpoints")).restore(template, step=epoch)
-    return [np.asarray(x) for x in jax.tree.leaves(carry)]
 
 
 def test_cli_quick_preset_smoke(quick_run, tmp_path):
@@ -86,11 +58,11 @@ def _not_called(*args, **kwargs):
 
 def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypatch, lowered, checkpoint_wait):
     full, killed = tmp_path / "full", tmp_path / "killed"
-    summary = train.run(_config(full, SMALL + ["max_epochs=2"]))
+    summary = train.run(xsrl_config(full, XSRL_SMALL + ["max_epochs=2"]))
     assert summary["epochs"] == 2
     # the same run again, killed (SIGKILL) once its first checkpoint is written, then resumed
     cmd = [sys.executable, "-m", "xsrl_jax.train", f"run_dir={killed}", f"testset_dir={TESTSETS}",
-           *SMALL, "max_epochs=4"]
+           *XSRL_SMALL, "max_epochs=4"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ck = killed / "checkpoints"
     checkpoint_wait(proc, killed, poll=0.5)
@@ -100,21 +72,21 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
     with monkeypatch.context() as m:  # refusals come from the checkpoint's meta, before anything is built
         m.setattr(train.Programs, "init", _not_called)  # also on the cached programs of the run above
         with pytest.raises(train.TrainingError, match="resume=true"):
-            train.run(_config(killed, SMALL + ["max_epochs=2"]))
+            train.run(xsrl_config(killed, XSRL_SMALL + ["max_epochs=2"]))
         with pytest.raises(CheckpointError, match="refusing to resume"):
-            train.run(_config(killed, SMALL + ["max_epochs=3", "resume=true", "seed=1"]))
+            train.run(xsrl_config(killed, XSRL_SMALL + ["max_epochs=3", "resume=true", "seed=1"]))
     assert json.load(open(killed / "config.json"))["seed"] == 0  # the refused runs did not overwrite it
     shaped = []  # the resume's carry is a restore target shaped by tracing the init, never computed
     init = train.Programs.init
     with monkeypatch.context() as m, lowered() as names:
         m.setattr(train.Programs, "init", lambda self, key: shaped.append(isinstance(key, jax.core.Tracer))
                   or init(self, key))
-        resumed = train.run(_config(killed, SMALL + ["max_epochs=2", "resume=true"]))
+        resumed = train.run(xsrl_config(killed, XSRL_SMALL + ["max_epochs=2", "resume=true"]))
     assert shaped == [True]
     # the in-process runs (uninterrupted, refused, resumed) built their programs once: the resume lowered no epoch
     assert "epoch" not in names, names
     assert resumed["epochs"] == 2
-    a, b = _leaves(str(full), 2), _leaves(str(killed), 2)
+    a, b = run_leaves(str(full), 2), run_leaves(str(killed), 2)
     assert len(a) == len(b)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
@@ -125,7 +97,7 @@ def test_same_seed_same_losses_and_kill_resume_is_bit_for_bit(tmp_path, monkeypa
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     run_dir = tmp_path / "nan"
-    cfg = _config(run_dir, SMALL + ["max_epochs=1"])
+    cfg = xsrl_config(run_dir, XSRL_SMALL + ["max_epochs=1"])
     train.run(cfg)
     # poison the saved omega so that the next epoch's loss is NaN
     ck = Checkpointer(str(run_dir / "checkpoints"))
@@ -134,7 +106,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     omega = jax.tree.map(lambda x: x * np.nan, carry.xsrl.omega)
     ck.save(1, carry.replace(xsrl=carry.xsrl.replace(omega=omega)), meta)
     with pytest.raises(train.TrainingError, match=r"NaN.*last good checkpoint \(epoch 1\)"):
-        train.run(_config(run_dir, SMALL + ["max_epochs=2", "resume=true"]))
+        train.run(xsrl_config(run_dir, XSRL_SMALL + ["max_epochs=2", "resume=true"]))
     assert Checkpointer(str(run_dir / "checkpoints")).latest_step() == 1
 
 
