@@ -95,8 +95,9 @@ XSRL_SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "alg
 # the tests' small RAE on the pendulum: 2 agents, 8-step epochs, no probes, the convolutions as matmuls
 RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
              "probe_every=0", "rae.impl=matmul"]
-# XSRL_SMALL with its progress line, early stopping that stops at epoch 3 exactly, and the default impl=auto (the
-# transfer tests run SAC on its phi: as matmuls, phi's SAC programs compile about twice as long on CPU)
+# XSRL_SMALL with its progress line, early stopping that stops at epoch 3 exactly, and the default impl=auto: the
+# transfer tests run SAC on its phi, whose formulation is the run's (with impl=matmul the transfer CLI's end-to-end
+# test took 498 s, its 5 SAC programs 360 s of compilation; 231 s for the whole test with impl=auto)
 SMALL_RUN = [o for o in XSRL_SMALL if not o.startswith(("progress=", "early_stopping.", "algo.impl="))] + [
     "early_stopping.min_epochs=2", "early_stopping.patience=1", "early_stopping.rel_tol=1"]
 
