@@ -1,7 +1,8 @@
 """Test set-up: CPU only, a persistent XLA compilation cache so that the same programs (an env step, an XSRL
 epoch) compile once per pytest run even when built again by another test or a subprocess, and one directory of
 test datasets per pytest run (``XSRL_TEST_TESTSETS``), shared by its tests, its subprocesses and its xdist workers,
-and runs that several test files read (:func:`shared_run`), made once per pytest run."""
+runs that several test files read (:func:`shared_run`), made once per pytest run, and the small XSRL and RAE
+configurations the training tests share (``XSRL_SMALL``, ``RAE_SMALL``: one set of programs each)."""
 
 from __future__ import annotations
 
@@ -96,8 +97,8 @@ XSRL_SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "alg
 RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
              "probe_every=0", "rae.impl=matmul"]
 # XSRL_SMALL with its progress line, early stopping that stops at epoch 3 exactly, and the default impl=auto: the
-# transfer tests run SAC on its phi, whose formulation is the run's (with impl=matmul the transfer CLI's end-to-end
-# test took 498 s, its 5 SAC programs 360 s of compilation; 231 s for the whole test with impl=auto)
+# transfer tests run SAC on its phi in the run's formulation, and SAC's programs on a matmul phi compile much longer
+# (BENCHMARKS.md, "Test suite")
 SMALL_RUN = [o for o in XSRL_SMALL if not o.startswith(("progress=", "early_stopping.", "algo.impl="))] + [
     "early_stopping.min_epochs=2", "early_stopping.patience=1", "early_stopping.rel_tol=1"]
 
@@ -124,6 +125,11 @@ def xsrl_config(run_dir, overrides: list) -> dict:
     return hydra_config(run_dir, overrides)
 
 
+def rae_config(run_dir, overrides: list) -> dict:
+    """The RAE CLI's resolved config (``python -m xsrl_jax.rae``) for ``run_dir`` and ``overrides``."""
+    return hydra_config(run_dir, overrides, "xsrl_jax.conf_transfer", "rae")
+
+
 def run_leaves(run_dir, epoch: int) -> list:
     """The leaves (numpy arrays) of the carry a training run directory's checkpoint of ``epoch`` holds."""
     import json
@@ -145,11 +151,6 @@ def run_leaves(run_dir, epoch: int) -> list:
         template = train.programs(cfg["env"], xcfg).init(jax.random.PRNGKey(0))
     carry, _ = Checkpointer(os.path.join(run_dir, "checkpoints")).restore(template, step=epoch)
     return [np.asarray(x) for x in jax.tree.leaves(carry)]
-
-
-def rae_config(run_dir, overrides: list) -> dict:
-    """The RAE CLI's resolved config (``python -m xsrl_jax.rae``) for ``run_dir`` and ``overrides``."""
-    return hydra_config(run_dir, overrides, "xsrl_jax.conf_transfer", "rae")
 
 
 @dataclasses.dataclass(frozen=True)
