@@ -109,11 +109,6 @@ def hydra_config(run_dir, overrides: list, module: str = "xsrl_jax.conf", name: 
     from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf
 
-    if module == "xsrl_jax.conf_transfer":
-        from xsrl_jax import config, rae
-
-        config.register()
-        rae.register_resolvers()
     with initialize_config_module(module, version_base="1.3"):
         cfg = compose(name, overrides=[f"run_dir={run_dir}", f"testset_dir={os.environ['XSRL_TEST_TESTSETS']}",
                                        *overrides])
@@ -127,6 +122,10 @@ def xsrl_config(run_dir, overrides: list) -> dict:
 
 def rae_config(run_dir, overrides: list) -> dict:
     """The RAE CLI's resolved config (``python -m xsrl_jax.rae``) for ``run_dir`` and ``overrides``."""
+    from xsrl_jax import config, rae
+
+    config.register()
+    rae.register_resolvers()
     return hydra_config(run_dir, overrides, "xsrl_jax.conf_transfer", "rae")
 
 

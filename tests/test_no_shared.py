@@ -4,8 +4,9 @@ import re
 from pathlib import Path
 
 TESTS = Path(__file__).resolve().parent
-# a path into a directory beside the clone: '../shared', a 'shared' path component in os.path.join / pathlib
-OUTSIDE = re.compile(r"\.\./shared|/work/shared|[\"']shared[\"']|parents\[[2-9]\]")
+# a path into a directory beside the clone: a parent's folder of that name, an absolute path ending in it, the name
+# as a path component in os.path.join / pathlib, or a walk up from tests/ past the repository root
+OUTSIDE = re.compile(r"\.\./shared|/shared\b|[\"']shared[\"']|parents\[[2-9]\]")
 
 
 def test_no_test_reads_the_shared_directory_beside_the_clone():

@@ -42,7 +42,7 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
     options.update(srl_horizon=decisions + 1, task_horizon=decisions + 1)  # one episode holds the whole path
     # the actions are checked here, on the host: a range check inside jit is a host callback, and JAX's persistent
     # cache keeps no program with one, so every process would compile this step again
-    env, reset, step = _scripted_env(name, script.mode, json.dumps(options, sort_keys=True))
+    env, reset, step = _scripted_env(name, script.mode, options)
     policy = env.offers.testset.controller
     state = reset(jax.random.PRNGKey(seed))
     obs, acts, meas = [np.asarray(state.obs["pixels"])], [], [np.asarray(state.obs["ground_truth"])]
@@ -61,12 +61,19 @@ def make_testset(name: str, options: dict | None = None, decisions: int | None =
             "measures": np.stack(meas).astype(np.float32), "env": np.asarray(name), "seed": np.asarray(seed)}
 
 
-@functools.lru_cache(maxsize=4)
-def _scripted_env(name: str, mode: str, options_json: str) -> tuple:
-    """The env of a test-set script and its jitted reset and step, built once per process: the probe set's
-    rollouts (one file per seed) reuse them instead of tracing the env again for each."""
-    env = envs_mjx.make(name, mode=mode, check_actions=False, **json.loads(options_json))
-    return env, jax.jit(env.reset), jax.jit(env.step)
+_SCRIPTED: dict = {}  # (name, mode, options as JSON) -> (env, jitted reset, jitted step); the last 4 kept
+
+
+def _scripted_env(name: str, mode: str, options: dict) -> tuple:
+    """The env of a test-set script (built from ``options`` as given) and its jitted reset and step, built once per
+    process: the probe set's rollouts (one file per seed) reuse them instead of tracing the env again for each."""
+    key = (name, mode, json.dumps(options, sort_keys=True))
+    if key not in _SCRIPTED:
+        if len(_SCRIPTED) >= 4:
+            _SCRIPTED.pop(next(iter(_SCRIPTED)))
+        env = envs_mjx.make(name, mode=mode, check_actions=False, **options)
+        _SCRIPTED[key] = (env, jax.jit(env.reset), jax.jit(env.step))
+    return _SCRIPTED[key]
 
 
 def load_or_make_testset(name: str, directory: str, options: dict | None = None,
