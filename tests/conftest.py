@@ -96,10 +96,10 @@ XSRL_SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "alg
 # the tests' small RAE on the pendulum: 2 agents, 8-step epochs, no probes, the convolutions as matmuls
 RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
              "probe_every=0", "rae.impl=matmul"]
-# XSRL_SMALL with its progress line, early stopping that stops at epoch 3 exactly, and the default impl=auto: the
-# transfer tests run SAC on its phi in the run's formulation, and SAC's programs on a matmul phi compile much longer
-# (BENCHMARKS.md, "Test suite")
-SMALL_RUN = [o for o in XSRL_SMALL if not o.startswith(("progress=", "early_stopping.", "algo.impl="))] + [
+# XSRL_SMALL with its progress line and early stopping that stops at epoch 3 exactly: the same programs (the runner's
+# options are not part of them). The transfer tests run SAC on its phi with repr.impl's default (auto), whatever
+# the run trained with: SAC's programs on a matmul phi compile much longer (BENCHMARKS.md, "Test suite").
+SMALL_RUN = [o for o in XSRL_SMALL if not o.startswith(("progress=", "early_stopping."))] + [
     "early_stopping.min_epochs=2", "early_stopping.patience=1", "early_stopping.rel_tol=1"]
 
 

@@ -299,7 +299,7 @@ def test_contract_observations_auto_reset_and_declared_layout(bare):
 
 
 def test_declared_score_and_test_set(bare):
-    name, vec, *_ = bare
+    name, vec, reset, *_ = bare
     offers = vec.offers
     sc = offers.score
     assert sc.name and sc.low < sc.high
@@ -308,7 +308,8 @@ def test_declared_score_and_test_set(bare):
     ts = offers.testset
     assert ts is not None and ts.mode in envs_mjx.base.MODES and ts.decisions > 0
     env = envs_mjx.make(name, mode=ts.mode, pixels=False)
-    gt = np.asarray(jax.jit(env.reset)(jax.random.PRNGKey(0)).obs["ground_truth"])
+    assert env.observation_size["ground_truth"] == vec.observation_size["ground_truth"]
+    gt = np.asarray(reset(jax.random.PRNGKey(0)).obs["ground_truth"][0])  # a state of the layout (the compiled reset)
     for t in (0, 1, 7):
         a = np.asarray(env.offers.testset.controller(gt, t))
         assert a.shape == (env.action_size,) and a.dtype == np.float32

@@ -175,3 +175,17 @@ def test_bad_member_lists_are_refused(tmp_path):
         sp.configs(["repr=xsrl", f"repr.run_dir={tmp_path}/srl_s{{seed}}"])
     with pytest.raises(ConfigError, match="distinct run_dir"):
         sp.run([cfgs[0], dict(cfgs[0])])
+
+
+def test_members_take_the_members_formulation():
+    """A pixel representation's convolutions in a population: ``repr.impl`` as networks.members_impl gives it (on
+    CPU ``auto`` -> matmul); an explicit formulation and the state representations are kept."""
+    from xsrl_jax import networks
+
+    for impl in ("auto", "lax", "fast", "matmul"):
+        cfg = {"seed": 0, "repr": {"name": "xsrl", "run_dir": "r", "impl": impl}}
+        out = sp.members_config(cfg)
+        assert out["repr"] == {**cfg["repr"], "impl": networks.members_impl(impl)} and cfg["repr"]["impl"] == impl
+    assert networks.members_impl("auto") == ("matmul" if jax.default_backend() == "cpu" else "auto")
+    gt = {"seed": 0, "repr": {"name": "ground_truth"}}
+    assert sp.members_config(gt) == gt

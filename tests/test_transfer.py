@@ -97,6 +97,17 @@ def test_xsrl_wrapper_carries_the_state_as_spec_6_3(xsrl_run):
         np.testing.assert_array_equal(state.obs, state.info["repr_s"])
     # the score increments sum to the env's score of the finished episode (the return for the pendulum)
     assert np.isfinite(float(state.metrics["score"]))
+    # repr.impl: phi's convolutions in any formulation, whatever the run trained with (the same parameters, the
+    # same features to float32 rounding); the formulation is recorded
+    obs = state.pipeline_state["env"].obs
+    s_zero, action = jnp.zeros_like(state.info["repr_s"]), jnp.array([0.5], jnp.float32)
+    feats = {}
+    for impl in ("matmul", "lax"):
+        r = representations.make_repr(env, {"name": "xsrl", "run_dir": xsrl_run, "impl": impl})
+        assert r.meta["impl"] == impl
+        feats[impl] = jax.jit(r.step)(r.frozen, obs, s_zero, action, obs, key)[0]
+    np.testing.assert_allclose(feats["matmul"], feats["lax"], rtol=1e-4, atol=1e-5)
+    assert np.abs(feats["lax"]).max() > 1.0  # phi's output, not the zero state passed through
 
 
 class _GoalPendulum(Pendulum):
@@ -190,6 +201,8 @@ def test_refuses_missing_or_mismatched_run_directories(xsrl_run, tmp_path):
         representations.make_repr(env, {"name": "xsrl", "run_dir": str(bad)})
     with pytest.raises(ReprError, match="not an RAE run directory"):
         representations.make_repr(env, {"name": "rae", "run_dir": xsrl_run})
+    with pytest.raises(ReprError, match=r"repr.impl='cudnn'.*valid: \['auto', 'lax', 'fast', 'matmul'\]"):
+        representations.make_repr(env, {"name": "xsrl", "run_dir": xsrl_run, "impl": "cudnn"})
     with pytest.raises(ReprError, match=r"unknown option.*'run_dirr'"):
         representations.make_repr(env, {"name": "xsrl", "run_dirr": xsrl_run})
     with pytest.raises(ValueError, match=r"unknown sac option.*'lr'"):

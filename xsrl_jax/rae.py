@@ -204,9 +204,11 @@ def reconstruction_error(nets: Nets, enc, dec, testset: dict, n_stack: int) -> j
 
 
 # -------------------------------------------------------------------------------------------- loading (RL)
-def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | None = None) -> dict:
-    """The encoder of an RAE run directory: ``{'encoder', 'params', 'state_dim', 'epoch', 'explor', 'config'}``.
-    Refused (:class:`xsrl_jax.runs.ReprError`) if missing, trained on another env, or of another state dimension."""
+def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | None = None,
+                 impl: str | None = None) -> dict:
+    """The encoder of an RAE run directory: ``{'encoder', 'params', 'state_dim', 'epoch', 'explor', 'config'}``, its
+    convolutions in formulation ``impl`` (None: the run's; the parameters are the same for every impl). Refused
+    (:class:`xsrl_jax.runs.ReprError`) if missing, trained on another env, or of another state dimension."""
     cfg = runs.read_config(run_dir, "RAE", "python -m xsrl_jax.rae env=... seed=...")
     if "rae" not in cfg:
         raise runs.ReprError(f"{run_dir!r} is not an RAE run directory (its config.json has no 'rae' "
@@ -221,7 +223,8 @@ def load_encoder(run_dir: str, env, state_dim: int | None = None, epoch: int | N
     runs.check_spec(spec, env, run_dir, "RAE")
     target = template(lambda k: init_carry(venv, rcfg, k), jax.random.PRNGKey(0))
     carry, meta = runs.restore(run_dir, target, epoch, "RAE")
-    return {"encoder": make_nets(rcfg, spec.n_stack).encoder, "params": carry.rae.enc, "state_dim": rcfg.state_dim,
+    nets = make_nets(rcfg if impl is None else dataclasses.replace(rcfg, impl=impl), spec.n_stack)
+    return {"encoder": nets.encoder, "params": carry.rae.enc, "state_dim": rcfg.state_dim,
             "epoch": int(meta["epoch"]), "explor": rcfg.explor, "config": cfg}
 
 

@@ -66,6 +66,12 @@ class Representation:
     meta: dict = dataclasses.field(default_factory=dict)  # what result.json records about it
 
 
+def _check_impl(impl: str) -> None:
+    valid = ("auto", *nw.IMPLS)
+    if impl not in valid:
+        raise ReprError(f"repr.impl={impl!r} is not a formulation of the convolutions; valid: {list(valid)}")
+
+
 def _obs_key_repr(name: str, key: str, env) -> Representation:
     sizes = env.observation_size
     if key not in sizes:
@@ -106,6 +112,7 @@ def random_network_repr(env, state_dim: int = RANDOM_NETWORK_STATE_DIM, init: st
     PyTorch defaults) or 'normal' (the paper: weights N(0, 0.02), biases 0)."""
     if init not in ("torch", "normal"):
         raise ReprError(f"random_network init must be 'torch' or 'normal', got {init!r}")
+    _check_impl(impl)
     enc = nw.Alpha(out=int(state_dim), init="torch", impl=impl)
     key = jax.random.PRNGKey(0) if key is None else key
     c = 3 * env.config.n_stack
@@ -133,10 +140,15 @@ def load_xsrl(run_dir: str, env, state_dim: int | None = None, epoch: int | None
     return runs.load_xsrl(run_dir, epoch, check)
 
 
-def xsrl_repr(env, run_dir: str, state_dim: int | None = None, epoch: int | None = None) -> Representation:
-    """spec 6.3: the recurrent phi, one observation behind, reset to phi(o_0, eps, 0) at each episode start."""
+def xsrl_repr(env, run_dir: str, state_dim: int | None = None, epoch: int | None = None,
+              impl: str = "auto") -> Representation:
+    """spec 6.3: the recurrent phi, one observation behind, reset to phi(o_0, eps, 0) at each episode start. ``impl``:
+    the formulation of phi's convolutions (:mod:`xsrl_jax.networks`; the same parameters whatever the run trained
+    with)."""
+    _check_impl(impl)  # before anything is restored
     loaded = load_xsrl(run_dir, env, state_dim, epoch)
-    nets, xcfg, A = loaded.nets, loaded.xcfg, loaded.spec.action_dim
+    xcfg, A = dataclasses.replace(loaded.xcfg, impl=impl), loaded.spec.action_dim
+    nets = xsrl.make_nets(xcfg, loaded.spec)
 
     def reset(phi, obs, key):
         o = xsrl.pixels_to_input(obs["pixels"][None])
@@ -149,15 +161,18 @@ def xsrl_repr(env, run_dir: str, state_dim: int | None = None, epoch: int | None
         return s1, s1
 
     meta = {"run_dir": os.path.abspath(run_dir), "epoch": loaded.epoch, "state_dim": xcfg.state_dim,
-            "algo": xcfg.algo}
+            "algo": xcfg.algo, "impl": impl}
     return Representation("xsrl", xcfg.state_dim, True, loaded.carry.xsrl.phi, reset, step, state_dim=xcfg.state_dim,
                           meta=meta)
 
 
-def rae_repr(env, run_dir: str, state_dim: int | None = None, epoch: int | None = None) -> Representation:
-    loaded = rae.load_encoder(run_dir, env, state_dim, epoch)
+def rae_repr(env, run_dir: str, state_dim: int | None = None, epoch: int | None = None,
+             impl: str = "auto") -> Representation:
+    """spec 5: RAE's encoder on the current stacked observation; ``impl`` as :func:`xsrl_repr`'s."""
+    _check_impl(impl)
+    loaded = rae.load_encoder(run_dir, env, state_dim, epoch, impl)
     meta = {"run_dir": os.path.abspath(run_dir), "epoch": loaded["epoch"], "state_dim": loaded["state_dim"],
-            "explor": loaded["explor"]}
+            "explor": loaded["explor"], "impl": impl}
     return _encoder_repr("rae", loaded["encoder"], loaded["params"], loaded["state_dim"], meta)
 
 
@@ -168,7 +183,7 @@ def make_repr(env, cfg: dict, key: jax.Array | None = None) -> Representation:
     cfg.pop("tag", None)
     if name not in REPRS:
         raise ReprError(f"unknown representation {name!r}; valid: {list(REPRS)}")
-    allowed = {"xsrl": {"run_dir", "epoch", "state_dim"}, "rae": {"run_dir", "epoch", "state_dim"},
+    allowed = {"xsrl": {"run_dir", "epoch", "state_dim", "impl"}, "rae": {"run_dir", "epoch", "state_dim", "impl"},
                "random_network": {"state_dim", "init", "impl"}}.get(name, set())
     unknown = sorted(set(cfg) - allowed)
     if unknown:
@@ -177,7 +192,7 @@ def make_repr(env, cfg: dict, key: jax.Array | None = None) -> Representation:
         if not cfg.get("run_dir"):
             raise ReprError(f"repr={name} needs repr.run_dir=<a {name.upper()} run directory>")
         fn = xsrl_repr if name == "xsrl" else rae_repr
-        return fn(env, cfg["run_dir"], cfg.get("state_dim"), cfg.get("epoch"))
+        return fn(env, cfg["run_dir"], cfg.get("state_dim"), cfg.get("epoch"), cfg.get("impl") or "auto")
     if name == "random_network":
         return random_network_repr(env, int(cfg.get("state_dim") or RANDOM_NETWORK_STATE_DIM), cfg.get("init", "torch"),
                                    key, cfg.get("impl", "auto"))

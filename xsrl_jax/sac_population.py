@@ -14,7 +14,10 @@ rounding of vmap's batched matrix products; tests/test_sac_population.py states 
 A member is (seed, representation parameters): the env of every member is the same :class:`ReprEnv`, with the
 member's frozen parameters (phi of an XSRL run, an RAE encoder, a random network) traced in, so members whose
 representations trace to the same program (same architecture and settings, :func:`program_key`) share one
-population: the frozen phi of several XSRL members, or the seeds of one representation.
+population: the frozen phi of several XSRL members, or the seeds of one representation. A pixel representation's
+convolutions take the members' formulation (``repr.impl`` through :func:`xsrl_jax.networks.members_impl`: on CPU
+``auto`` means matmuls, which vmap over per-member kernels as batched products; XLA CPU's grouped convolutions are
+slower).
 
 Programs (each ``jit(vmap(...))`` over members, compiled once): ``init`` (training state, env, replay buffer,
 keys), ``prefill`` (the warm-up transitions), ``epoch`` (the env and gradient steps between two evaluations, one
@@ -43,7 +46,7 @@ from brax.training.agents.sac import losses as sac_losses
 from brax.training.agents.sac import networks as sac_networks
 from brax.training.agents.sac.train import TrainingState
 
-from xsrl_jax import sac
+from xsrl_jax import networks, sac
 from xsrl_jax.cli_config import ConfigError
 from xsrl_jax.config import SACConfig
 from xsrl_jax.representations import ReprEnv
@@ -346,6 +349,14 @@ def train(renv: ReprEnv, scfg: SACConfig, seeds: Sequence[int], frozen: Sequence
 
 
 # ------------------------------------------------------------------------------------------------ the CLI
+def members_config(cfg: dict) -> dict:
+    """A transfer config with its representation's ``impl`` (pixel representations) as a population's member takes
+    it (:func:`xsrl_jax.networks.members_impl`); other configs unchanged."""
+    if "impl" not in (cfg.get("repr") or {}):
+        return cfg
+    return {**cfg, "repr": {**cfg["repr"], "impl": networks.members_impl(cfg["repr"]["impl"] or "auto")}}
+
+
 def groups(trs: Sequence[Any]) -> list[list[int]]:
     """Indices of the transfer runs that share a population: same SAC settings, final episodes and program."""
     out: dict[tuple, list[int]] = {}
@@ -366,7 +377,7 @@ def run(cfgs: list[dict]) -> list[dict]:
     if len(set(dirs)) != len(dirs):
         raise ConfigError(f"population members need distinct run_dir, got {[c['run_dir'] for c in cfgs]}")
     runner.setup(cfgs[0])
-    trs = [transfer.TransferRun(c) for c in cfgs]  # every refusal before anything is written
+    trs = [transfer.TransferRun(members_config(c)) for c in cfgs]  # every refusal before anything is written
     results: list[dict | None] = [None] * len(trs)
     for idx in groups(trs):
         for i, r in zip(idx, _run_group([trs[i] for i in idx])):

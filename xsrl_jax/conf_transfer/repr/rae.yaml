@@ -2,5 +2,6 @@
 name: rae
 run_dir: null              # required: the RAE run directory
 epoch: null
-state_dim: null
+state_dim: null            # if set, must equal the run's
+impl: auto                 # the encoder's convolutions (as repr=xsrl's)
 tag: _${basename:${repr.run_dir}}
