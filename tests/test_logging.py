@@ -161,8 +161,12 @@ def test_resume_appends_and_read_metrics_dedups(tmp_path, caplog):
     for r in recs[3:]:  # last occurrence wins: the resumed run's values only
         assert r == {"step": r["step"], "loss": 100.0 + r["step"]}
     assert len(glob.glob(os.path.join(run, "events.out.tfevents.*"))) == 2
-    # the resumed run tells TensorBoard to purge the old events from step 3 on
-    assert any(e.HasField("session_log") and e.step == 3 for e in read_events(run))
+    # the resumed run tells TensorBoard to purge the old events from step 3 on: tensorboardX's purge marker is the
+    # run-status record of the Event proto (field 7 of TensorBoard's event.proto) with status START (1) at that step
+    from tensorboardX.proto.event_pb2 import Event
+
+    status = Event.DESCRIPTOR.fields_by_number[7].name
+    assert any(e.HasField(status) and getattr(e, status).status == 1 and e.step == 3 for e in read_events(run))
 
 
 def test_read_metrics_missing(tmp_path):
