@@ -20,12 +20,12 @@ B = 2
 
 @dataclasses.dataclass
 class Compiled:
-    """One env's jitted functions, compiled once per test module."""
+    """One env's jitted functions, compiled once per test module: two step programs per env (a physics env's step
+    takes a minute of CPU to compile). The single-agent API (``env``) is traced, and its values are checked through
+    the VecEnv, which vmaps the same functions (``step_once``, ``reset_done``)."""
 
     name: str
     env: envs_mjx.PixelEnv  # srl mode, single agent
-    reset: callable
-    step: callable
     task_env: envs_mjx.PixelEnv
     vreset: callable  # jit(vmap(reset)) of the task-mode env
     vstep: callable
@@ -48,8 +48,8 @@ def c(request) -> Compiled:
     name = request.param
     env = envs_mjx.make(name)
     task = envs_mjx.make(name, mode="task")
-    return Compiled(name, env, jax.jit(env.reset), jax.jit(env.step), task, jax.jit(jax.vmap(task.reset)),
-                    jax.jit(jax.vmap(task.step)), *vec_programs(name))
+    return Compiled(name, env, task, jax.jit(jax.vmap(task.reset)), jax.jit(jax.vmap(task.step)),
+                    *vec_programs(name))
 
 
 def test_names_lists_both_envs():
@@ -66,22 +66,40 @@ def _check_obs(name, obs, batch=()):
         assert "position" not in obs
 
 
-def test_single_jit_reset_step_shapes(c):
-    s = c.reset(jax.random.PRNGKey(0))
+def first(tree):
+    """Agent 0 of a batched state."""
+    return jax.tree.map(lambda x: x[0], tree)
+
+
+def unlimited(s):
+    """The VecEnv's state with no time limit for its agents (the horizon is state data), for long single runs."""
+    return s.replace(info={**s.info, "horizon": jnp.full((B,), 1_000_000, jnp.int32)})
+
+
+def test_single_agent_reset_step_shapes(c):
+    key = jax.random.PRNGKey(0)
+    s = jax.eval_shape(c.env.reset, key)
     _check_obs(c.name, s.obs)
-    px = np.asarray(s.obs["pixels"])
-    assert np.array_equal(px[0:3], px[3:6]) and np.array_equal(px[3:6], px[6:9]), "reset frame repeated 3 times"
-    s2 = c.step(s, jnp.zeros(c.env.action_size))
+    s2 = jax.eval_shape(c.env.step, s, jax.ShapeDtypeStruct((c.env.action_size,), jnp.float32))
     _check_obs(c.name, s2.obs)
     assert s2.reward.shape == () and s2.reward.dtype == jnp.float32
-    assert int(s2.info["steps"]) == 1 and float(s2.obs["time"][0]) == 1.0
     assert c.env.observation_size["pixels"] == (9, 64, 64)
+    # one agent of the VecEnv (the same functions, vmapped) has the single agent's state, leaf by leaf
+    vs = c.vec_reset(key)
+    assert jax.tree.structure(vs) == jax.tree.structure(s) == jax.tree.structure(s2)
+    for one, batched in zip(jax.tree.leaves(s), jax.tree.leaves(vs)):
+        assert (B,) + one.shape == batched.shape and one.dtype == batched.dtype
+    px = np.asarray(vs.obs["pixels"][0])
+    assert np.array_equal(px[0:3], px[3:6]) and np.array_equal(px[3:6], px[6:9]), "reset frame repeated 3 times"
+    vs2 = c.vec_step(vs, jnp.zeros((B, c.env.action_size)))
+    assert int(vs2.info["steps"][0]) == 1 and float(vs2.obs["time"][0, 0]) == 1.0
 
 
 def test_srl_mode_is_reward_free_and_fixed_start(c):
-    s = [c.reset(jax.random.PRNGKey(k)) for k in (0, 1)]
-    assert np.array_equal(np.asarray(s[0].obs["pixels"]), np.asarray(s[1].obs["pixels"])), "fixed initial state"
-    assert int(s[0].info["horizon"]) == 500
+    s = [c.vec_reset(jax.random.PRNGKey(k)) for k in (0, 1)]  # four agents, four keys
+    px = [np.asarray(x.obs["pixels"][i]) for x in s for i in range(B)]
+    assert all(np.array_equal(px[0], p) for p in px[1:]), "fixed initial state"
+    assert c.env.config.horizon == 500
 
 
 def test_vmap_shapes_and_determinism(c):
@@ -115,29 +133,31 @@ def test_random_rollout_has_no_nan(c):
 
 
 def _settle(c, steps):
-    s = c.reset(jax.random.PRNGKey(0))
+    """``steps`` zero-action decisions from the srl start (the VecEnv's agents, equal: a fixed start)."""
+    s = unlimited(c.vec_reset(jax.random.PRNGKey(0)))
     for _ in range(steps):
-        s = c.step(s, jnp.zeros(c.env.action_size))
+        s = c.vec_step(s, jnp.zeros((B, c.env.action_size)))
     return s
 
 
 def test_frames_change_when_the_body_moves_and_not_otherwise(c):
     settle = {"pendulum": 1, "cheetah": 150}[c.name]  # the cheetah starts in the air: let it land and settle
     s = _settle(c, settle)
-    still = c.step(s, jnp.zeros(c.env.action_size))
+    zeros, ones = jnp.zeros((B, c.env.action_size)), jnp.ones((B, c.env.action_size))
+    still = c.vec_step(s, zeros)
     moved_m = np.abs(np.asarray(still.pipeline_state.geom_xpos) - np.asarray(s.pipeline_state.geom_xpos)).max()
     assert moved_m < 2e-3, moved_m  # (nearly) at rest: MuJoCo's soft contacts still creep a little
-    px0 = np.asarray(s.obs["pixels"][6:9])
-    changed_still = np.mean(np.any(np.asarray(still.obs["pixels"][6:9]) != px0, axis=0))
+    px0 = np.asarray(s.obs["pixels"][0, 6:9])
+    changed_still = np.mean(np.any(np.asarray(still.obs["pixels"][0, 6:9]) != px0, axis=0))
     moved = s
     for _ in range(3):
-        moved = c.step(moved, jnp.ones(c.env.action_size))
-    changed_moved = np.mean(np.any(np.asarray(moved.obs["pixels"][6:9]) != px0, axis=0))
+        moved = c.vec_step(moved, ones)
+    changed_moved = np.mean(np.any(np.asarray(moved.obs["pixels"][0, 6:9]) != px0, axis=0))
     assert changed_still < 0.005, changed_still
     assert changed_moved > 0.02, changed_moved
     # pixels are a function of the state alone
-    frame_a = np.asarray(jax.jit(c.env.render)(still.pipeline_state))
-    assert np.array_equal(frame_a, np.asarray(still.obs["pixels"][6:9]))
+    frame_a = np.asarray(jax.jit(c.env.render)(first(still.pipeline_state)))
+    assert np.array_equal(frame_a, np.asarray(still.obs["pixels"][0, 6:9]))
 
 
 def test_vecenv_auto_reset_with_staggered_horizons(c):
@@ -180,17 +200,18 @@ def test_bad_inputs_name_the_value_and_the_choices(c):
         envs_mjx.make(c.name, mode="rl")
     with pytest.raises(ValueError, match=r"unknown option.*'substep'.*substeps"):
         envs_mjx.make(c.name, substep=2)
-    s = c.reset(jax.random.PRNGKey(0))
+    s = jax.eval_shape(c.env.reset, jax.random.PRNGKey(0))
     n = c.env.action_size
-    with pytest.raises(ValueError, match=rf"shape \({n + 1},\); expected \({n},\)"):
-        c.step(s, jnp.zeros(n + 1))
+    with pytest.raises(ValueError, match=rf"shape \({n + 1},\); expected \({n},\)"):  # at trace time
+        jax.eval_shape(c.env.step, s, jnp.zeros(n + 1))
     with pytest.raises(ValueError, match=r"must lie in \[-1, 1\].*2\.0"):
         c.env.check_action(np.full(n, 2.0, np.float32))
+    vs = c.vec_reset(jax.random.PRNGKey(0))
     with pytest.raises(Exception, match=r"must lie in \[-1, 1\]"):  # inside jit: raised by a host callback
         # float32, not jnp.full's weak type: a weak-typed argument is another signature, i.e. another compile
-        jax.block_until_ready(c.step(s, jnp.full(n, 1.5, jnp.float32)))
+        jax.block_until_ready(c.vec_step(vs, jnp.full((B, n), 1.5, jnp.float32)))
     with pytest.raises(ValueError, match=r"shape \(3, \d\); expected \(2, \d\)"):
-        c.vec_step(c.vec_reset(jax.random.PRNGKey(0)), jnp.zeros((3, n)))
+        c.vec_step(vs, jnp.zeros((3, n)))
 
 
 def _pendulum_energy_pump(gt: np.ndarray) -> float:
@@ -206,18 +227,18 @@ def _pendulum_energy_pump(gt: np.ndarray) -> float:
 
 @pytest.mark.parametrize("c", ["pendulum"], indirect=True)
 def test_pendulum_swings_up_with_energy_pumping(c):
-    s = c.reset(jax.random.PRNGKey(0))
+    s = unlimited(c.vec_reset(jax.random.PRNGKey(0)))
     best = -1.0
     for t in range(250):
-        a = 1.0 if t == 0 else _pendulum_energy_pump(np.asarray(s.obs["ground_truth"]))
-        s = c.step(s, jnp.array([a], jnp.float32))
-        best = max(best, float(s.obs["ground_truth"][2]))
+        a = 1.0 if t == 0 else _pendulum_energy_pump(np.asarray(s.obs["ground_truth"][0]))
+        s = c.vec_step(s, jnp.full((B, 1), a, jnp.float32))
+        best = max(best, float(s.obs["ground_truth"][0, 2]))
     assert best > 0.95, best  # the pole reached the top: the hinge is unlimited and the force strong enough
 
 
 @pytest.mark.parametrize("c", ["cheetah"], indirect=True)
 def test_cheetah_lands_on_its_feet(c):
-    s = _settle(c, 40)  # 2.6 s of zero action
+    s = first(_settle(c, 40))  # 2.6 s of zero action
     data = s.pipeline_state
     mj = c.env.mj_model
     import mujoco
@@ -243,7 +264,7 @@ def test_initial_frame_is_close_to_the_original(c):
     import imageio.v2 as imageio
 
     ref = imageio.imread(os.path.join(REFERENCE, f"{c.name}_init.png"))[::4, ::4, :3].astype(np.float64)
-    ours = np.asarray(c.reset(jax.random.PRNGKey(0)).obs["pixels"][6:9]).transpose(1, 2, 0).astype(np.float64)
+    ours = np.asarray(c.vec_reset(jax.random.PRNGKey(0)).obs["pixels"][0, 6:9]).transpose(1, 2, 0).astype(np.float64)
     psnr = 10 * np.log10(255.0**2 / np.mean((ours - ref) ** 2))
     assert psnr > 25.0, psnr  # 27-28 dB: same silhouettes and floor, flat-plus-Lambert shading
 

@@ -17,40 +17,49 @@ import pytest
 from xsrl_jax import representations, sac
 from xsrl_jax import sac_population as sp
 from xsrl_jax.cli_config import ConfigError
-from xsrl_jax.representations import ReprEnv
+from xsrl_jax.representations import ReprEnv, ReprError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SEEDS = [5, 3]
-# 20-decision episodes, 4 envs: 8 prefill actor steps, then 8 actor steps of 2 gradient steps each (16 in all)
-TINY = dict(num_timesteps=64, num_envs=4, grad_updates_per_step=2, batch_size=16, min_replay_size=32,
-            max_replay_size=64, num_evals=2, num_eval_envs=4)
-CLI_TINY = ["preset=quick"] + [f"sac.{k}={v}" for k, v in TINY.items()]
+HORIZON = 50
+# 50-decision episodes, 16 envs, 16 evaluation episodes: 50 prefill actor steps (800 transitions), then epochs of 2
+# actor steps of 8 gradient steps each. SHORT is one epoch (16 gradient steps); LEARN is 100 of the same epochs
+# (1,600 gradient steps). Brax builds its programs from these shapes alone, so LEARN runs on SHORT's compiled
+# programs (num_timesteps and num_evals only set the number of epochs).
+SHAPE = dict(num_envs=16, grad_updates_per_step=8, batch_size=256, min_replay_size=800, max_replay_size=4000,
+             num_eval_envs=16)
+SHORT = dict(SHAPE, num_timesteps=800 + 32, num_evals=2)
+LEARN = dict(SHAPE, num_timesteps=800 + 100 * 32, num_evals=101)
+# final_episodes = num_eval_envs: the final score is Brax's last evaluation (no program of its own)
+CLI_SHORT = ["preset=quick", f"env.options.task_horizon={HORIZON}", "final_episodes=16"] + [
+    f"sac.{k}={v}" for k, v in SHORT.items()]
 # Brax's train_sac runs its programs under pmap on one device, the population under jit(vmap) over members: XLA
 # compiles the two to different programs (batched matrix products, other fusions), whose float32 sums round in
 # another order (~1e-7 relative per operation). The initial parameters and the first evaluation agree; each SGD
-# step (Adam divides by sqrt(v) and so amplifies small gradient differences) lets the deviation grow: after 60 SGD
-# steps of the quick preset the largest leaf deviation is 1.8e-3 of the leaf's scale (a hidden kernel of the
-# policy), after these 16 below RTOL. Two seeds' runs are > 30 RTOL apart (checked below: not vacuous).
-RTOL = 1e-3
+# step lets the deviation grow, most in the biases (zero at init; Adam's early steps are ~lr x the sign of the
+# gradient, so a near-zero gradient component flips with the rounding): after SHORT's 16 gradient steps the largest
+# per-leaf relative distance (norm of the difference over the norm of the leaf) is 8e-3 (measured, a hidden
+# bias of the policy), the kernels' 3e-4. Two seeds' runs are > 1 apart (checked below: not vacuous).
+RTOL = 2e-2
 
 
 def ground_truth_env() -> ReprEnv:
-    env = representations.make_task_env("pendulum", pixels=False, task_horizon=20)
+    env = representations.make_task_env("pendulum", pixels=False, task_horizon=HORIZON)
     return ReprEnv(env, representations.make_repr(env, {"name": "ground_truth"}))
 
 
 def rel_dist(a, b) -> float:
-    """Largest per-leaf distance relative to the leaf's scale."""
-    d = jax.tree.map(lambda x, y: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))) /
-                     (np.max(np.abs(np.asarray(y, np.float64))) + 1e-12)), a, b)
+    """Largest per-leaf distance relative to the leaf's size: ||a - b|| / ||b||."""
+    d = jax.tree.map(lambda x, y: float(np.linalg.norm(np.asarray(x, np.float64) - np.asarray(y, np.float64)) /
+                     (np.linalg.norm(np.asarray(y, np.float64)) + 1e-12)), a, b)
     return max(jax.tree.leaves(d))
 
 
 @pytest.fixture(scope="module")
 def runs():
     renv = ground_truth_env()
-    scfg = sac.SACConfig(**TINY)
-    curve = []  # the solo run of member 1's seed (member 0's would cost another Brax run, ~35 s of CPU)
+    scfg = sac.SACConfig(**SHORT)
+    curve = []  # the solo run of member 1's seed (member 0's would cost another Brax run)
     _, params, metrics = sac.train_sac(renv, scfg, SEEDS[1], lambda step, m: curve.append((int(step), m)))
     solo = {SEEDS[1]: {"params": params, "curve": curve, "metrics": metrics}}
     curve = []
@@ -64,15 +73,16 @@ def test_members_follow_brax_train_sac(runs):
     params = (state.training.normalizer_params, state.training.policy_params)
     k, s = 1, SEEDS[1]  # member 1 against its seed's solo run: a wrong index or another member's data shows
     solo = runs["solo"][s]
+    steps = SHORT["num_timesteps"]
     # the same evaluation points (env steps) as Brax's loop
-    assert [st for st, _ in runs["curve"]] == [st for st, _ in solo["curve"]] == [0, 64]
+    assert [st for st, _ in runs["curve"]] == [st for st, _ in solo["curve"]] == [0, steps]
     mine = sp.member(params, k)
     dist = rel_dist(mine, solo["params"])
     assert dist < RTOL, (s, dist)
     # the normaliser saw exactly Brax's number of observations; the same gradient steps
-    assert int(mine[0].count) == int(solo["params"][0].count) == 64 * 1
-    assert int(sp.member(state.training.gradient_steps, k).to_numpy()) == sac.gradient_steps(scfg, 64) == 16
-    assert int(sp.member(state.training.env_steps, k).to_numpy()) == 64
+    assert int(mine[0].count) == int(solo["params"][0].count) == steps
+    assert int(sp.member(state.training.gradient_steps, k).to_numpy()) == sac.gradient_steps(scfg, steps) == 16
+    assert int(sp.member(state.training.env_steps, k).to_numpy()) == steps
     # evaluation: the initial policy's episodes are the same ones, the final scores close
     for (_, ms), (_, ref) in zip(runs["curve"], solo["curve"]):
         np.testing.assert_allclose(ms[k]["eval/episode_score"], ref["eval/episode_score"], rtol=1e-4)
@@ -82,11 +92,38 @@ def test_members_follow_brax_train_sac(runs):
     assert rel_dist(sp.member(params, 0)[1], runs["solo"][SEEDS[1]]["params"][1]) > 30 * RTOL
 
 
+def test_sac_on_ground_truth_pendulum_improves(runs, tmp_path):
+    """Brax SAC with the original's networks on the 5-d ground truth: LEARN, 100 epochs of the fixture's shapes
+    (its compiled programs), 4,000 env steps."""
+    scfg = sac.SACConfig(**LEARN)
+    curve = []
+    make_policy, params, _ = sac.train_sac(runs["renv"], scfg, 0, lambda s, m: curve.append((s, m)))
+    assert len(curve) == 101 and curve[-1][0] == 4000
+    before, after = curve[0][1]["eval/episode_score"], curve[-1][1]["eval/episode_score"]
+    # 16 deterministic episodes of 50 decisions from the hanging start (theta = pi +- 0.3): a policy that does not
+    # swing the pole up scores <= 4 * 50 * cos(pi - 0.3) = -191 (the untrained one: -198 measured); this one: -36
+    assert before < -191 and after > -120, (before, after)
+    assert sac.gradient_steps(scfg, curve[-1][0]) == (4000 - 800) // 16 * 8
+    metrics = curve[-1][1]
+    assert np.isclose(metrics["eval/episode_score"], metrics["eval/episode_reward"])  # the pendulum's score
+    # the policy saved by a run is what RAE-explor loads
+    run_dir = tmp_path / "gt"
+    run_dir.mkdir()
+    json.dump({"env": {"name": "pendulum"}, "repr": {"name": "ground_truth"}}, open(run_dir / "config.json", "w"))
+    sac.save_policy(str(run_dir), params, {"obs_size": 5, "action_size": 1, "hidden": [128, 512, 128]})
+    policy, _ = sac.load_policy(str(run_dir), deterministic=True, env_name="pendulum", repr_name="ground_truth")
+    obs = jnp.ones((3, 5))
+    mine = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))[0]
+    np.testing.assert_allclose(policy(obs, jax.random.PRNGKey(0)), mine, rtol=1e-6)
+    with pytest.raises(ReprError, match="uses repr 'ground_truth', not 'position'"):
+        sac.load_policy(str(run_dir), env_name="pendulum", repr_name="position")
+
+
 def test_population_cli_writes_solo_run_dirs(runs, tmp_path):
     """``python -m xsrl_jax.sac_population ... seeds=[5,3]``: one run directory per member, with what a solo
     transfer run writes (config, metrics, policy, result.json), read by load_policy and scripts/table4.py."""
     out = tmp_path / "pop"
-    sp.main(["env=pendulum", "repr=ground_truth", f"seeds=[{SEEDS[0]},{SEEDS[1]}]", *CLI_TINY, f"run_dir={out}",
+    sp.main(["env=pendulum", "repr=ground_truth", f"seeds=[{SEEDS[0]},{SEEDS[1]}]", *CLI_SHORT, f"run_dir={out}",
              "tensorboard=false", "progress=false"])
     spec = importlib.util.spec_from_file_location("table4", os.path.join(ROOT, "scripts", "table4.py"))
     table4 = importlib.util.module_from_spec(spec)
@@ -115,7 +152,7 @@ def test_population_cli_writes_solo_run_dirs(runs, tmp_path):
     # the solo transfer run of a member's config (Brax's train_sac) writes the same files and close numbers
     from xsrl_jax import transfer
 
-    cfg, = sp.configs(["env=pendulum", "repr=ground_truth", "seeds=[3]", *CLI_TINY, f"run_dir={tmp_path}/solo",
+    cfg, = sp.configs(["env=pendulum", "repr=ground_truth", "seeds=[3]", *CLI_SHORT, f"run_dir={tmp_path}/solo",
                        "tensorboard=false", "progress=false"])
     solo = transfer.run(cfg)
     pop = json.load(open(out / "ground_truth_s3" / "result.json"))
@@ -126,7 +163,7 @@ def test_population_cli_writes_solo_run_dirs(runs, tmp_path):
     assert pop["gradient_steps"] == solo["gradient_steps"]
     # a finished population is not overwritten silently
     with pytest.raises(SystemExit) as e:
-        sp.main(["env=pendulum", "repr=ground_truth", "seeds=[5,3]", *CLI_TINY, f"run_dir={out}"])
+        sp.main(["env=pendulum", "repr=ground_truth", "seeds=[5,3]", *CLI_SHORT, f"run_dir={out}"])
     assert e.value.code == 2
 
 
@@ -148,10 +185,10 @@ def test_representation_parameters_are_member_data(runs):
     norm, policy = state.training.normalizer_params, state.training.policy_params
     assert rel_dist(sp.member(policy, 0), runs["solo"][3]["params"][1]) < RTOL
     # member 1 trained on its own features: twice as large (its running std ~2x member 0's over the same env) and a
-    # policy of its own (measured: 0.74 apart after 16 gradient steps; the normaliser does not remove the factor
-    # exactly, so the two runs part from the first update on)
+    # policy of its own (measured: 0.43 apart after 16 gradient steps, 50x member 0's distance to Brax's run; the
+    # normaliser does not remove the factor exactly, so the two runs part from the first update on)
     np.testing.assert_allclose(norm.std[1] / norm.std[0], 2.0, rtol=0.2)
-    assert rel_dist(sp.member(policy, 1), sp.member(policy, 0)) > 30 * RTOL
+    assert rel_dist(sp.member(policy, 1), sp.member(policy, 0)) > 10 * RTOL
 
 
 def test_bad_member_lists_are_refused(tmp_path):

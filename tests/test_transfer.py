@@ -1,6 +1,6 @@
 """Transfer (SAC on frozen representations, spec 6, 7): the Brax shim, the wrapper's recurrence (spec 6.3), the
-representations' shapes, SAC on the ground-truth pendulum, refused run directories, and the end-to-end pipeline
-XSRL run -> transfer CLI -> scripts/table4.py (CPU, tiny budgets)."""
+representations' shapes, refused run directories, and the end-to-end pipeline XSRL run -> transfer CLI ->
+scripts/table4.py (CPU, tiny budgets). That SAC learns: tests/test_sac_population.py."""
 
 from __future__ import annotations
 
@@ -210,35 +210,6 @@ def test_refuses_missing_or_mismatched_run_directories(xsrl_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_sac_on_ground_truth_pendulum_improves(tmp_path):
-    """Brax SAC with the original's networks on the 5-d ground truth: 50-decision episodes, 4,000 env steps."""
-    env = representations.make_task_env("pendulum", pixels=False, task_horizon=50)
-    renv = ReprEnv(env, representations.make_repr(env, {"name": "ground_truth"}))
-    scfg = sac.SACConfig(num_timesteps=4000, num_envs=16, grad_updates_per_step=8, min_replay_size=800,
-                         max_replay_size=4000, num_evals=1, num_eval_envs=16)
-    curve = []
-    make_policy, params, _ = sac.train_sac(renv, scfg, 0, lambda s, m: curve.append((s, m)))
-    (steps, metrics), = curve  # num_evals=1: one evaluation, after training (one compile less)
-    after = metrics["eval/episode_score"]
-    # 16 deterministic episodes of 50 decisions from the hanging start (theta = pi +- 0.3): a policy that does not
-    # swing the pole up scores <= 4 * 50 * cos(pi - 0.3) = -191 (the untrained one: about -198)
-    assert steps >= 4000 and after > -120, after
-    assert sac.gradient_steps(scfg, steps) == (4000 - 800) // 16 * 8
-    assert np.isclose(metrics["eval/episode_score"], metrics["eval/episode_reward"])  # the pendulum's score
-    # the policy saved by a run is what RAE-explor loads
-    run_dir = tmp_path / "gt"
-    run_dir.mkdir()
-    json.dump({"env": {"name": "pendulum"}, "repr": {"name": "ground_truth"}}, open(run_dir / "config.json", "w"))
-    sac.save_policy(str(run_dir), params, {"obs_size": 5, "action_size": 1, "hidden": [128, 512, 128]})
-    policy, _ = sac.load_policy(str(run_dir), deterministic=True, env_name="pendulum", repr_name="ground_truth")
-    obs = jnp.ones((3, 5))
-    mine = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))[0]
-    np.testing.assert_allclose(policy(obs, jax.random.PRNGKey(0)), mine, rtol=1e-6)
-    with pytest.raises(ReprError, match="uses repr 'ground_truth', not 'position'"):
-        sac.load_policy(str(run_dir), env_name="pendulum", repr_name="position")
-
-
-@pytest.mark.slow
 def test_end_to_end_xsrl_transfer_table4(xsrl_run, tmp_path):
     """From an XSRL run: the transfer CLI (quick preset) writes curves and result.json, table4.py the report."""
     runs = tmp_path / "transfer"
@@ -249,7 +220,7 @@ def test_end_to_end_xsrl_transfer_table4(xsrl_run, tmp_path):
     assert res["env"] == "pendulum" and res["repr"] == "xsrl" and res["label"] == "XSRL" and res["obs_size"] == 20
     assert res["repr_meta"]["run_dir"] == os.path.abspath(xsrl_run) and res["final_episodes"] == 4
     # the final score is the mean of the final policy's episodes (Brax's last evaluation when it is those episodes);
-    # that SAC learns is test_sac_on_ground_truth_pendulum_improves's (these budgets are a smoke test's)
+    # that SAC learns: test_sac_population.py's test_sac_on_ground_truth_pendulum_improves (these budgets: a smoke's)
     scores = res["final_scores"]
     want = np.mean(scores) if scores is not None else res["curve"][-1]["eval/score"]
     assert scores is None or len(scores) == res["final_episodes"]

@@ -129,7 +129,8 @@ def make_programs(renv: ReprEnv, scfg: SACConfig, final_episodes: int | None = N
     """The population programs of Brax SAC on ``renv`` (its representation's parameters given per member), built
     once per process for each :func:`program_key`, SAC config and ``final_episodes``: another population of the
     same program (other seeds, other frozen parameters, the next job) reuses their traces and compiled code. The
-    last ``PROGRAMS_KEPT`` are kept."""
+    last ``PROGRAMS_KEPT`` are kept. ``final_episodes`` None is ``scfg.num_eval_envs`` (one key for both)."""
+    final_episodes = int(final_episodes or scfg.num_eval_envs)
     key = (program_key(renv), repr(scfg), final_episodes)
     if key in _programs:
         _programs.move_to_end(key)
