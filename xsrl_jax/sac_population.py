@@ -141,7 +141,7 @@ def make_programs(renv: ReprEnv, scfg: SACConfig, final_episodes: int | None = N
     return progs
 
 
-def _build_programs(renv: ReprEnv, scfg: SACConfig, final_episodes: int | None) -> Programs:
+def _build_programs(renv: ReprEnv, scfg: SACConfig, final_episodes: int) -> Programs:
     steps = Steps.of(scfg)
     obs_size, action_size = renv.observation_size, renv.action_size
     episode_length = renv.horizon
@@ -274,7 +274,7 @@ def _build_programs(renv: ReprEnv, scfg: SACConfig, final_episodes: int | None) 
 
     def final_evaluate(m: MemberState, frozen, key):  # sac.evaluate_policy: an Evaluator keyed ``key``
         params = (m.training.normalizer_params, m.training.policy_params)
-        return unroll(frozen, params, jax.random.split(key)[1], int(final_episodes or scfg.num_eval_envs))
+        return unroll(frozen, params, jax.random.split(key)[1], final_episodes)
 
     donate = functools.partial(jax.jit, donate_argnums=(0,))
     return Programs(init=jax.jit(jax.vmap(init)), prefill=donate(jax.vmap(prefill)), epoch=donate(jax.vmap(epoch)),
