@@ -75,7 +75,8 @@ def _train_cli(run_dir: str, args: list[str]) -> subprocess.CompletedProcess:
 
 
 QUICK_EPOCHS = 2
-QUICK_RUN = ["preset=quick", f"max_epochs={QUICK_EPOCHS}", f"video_every={QUICK_EPOCHS}", "video_steps=8"]
+# no video (the small run makes one: tests/test_cli.py): its rollout would be one more program of this config
+QUICK_RUN = ["preset=quick", f"max_epochs={QUICK_EPOCHS}", "video_every=0"]
 
 
 @pytest.fixture(scope="session")

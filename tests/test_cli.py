@@ -138,6 +138,7 @@ def test_a_run_logs_to_its_run_dir_and_refused_commands_leave_it_as_it_was(small
     after = err[err.index("3/3"):]
     for word in ("now=video", "now=checkpoint", "now=summary"):
         assert word in after, word
+    assert [f for f in os.listdir(run_dir / "videos") if f.endswith(".gif")]  # the video it announced
     before = _tree_hash(run_dir)
     cases = [
         (["num_envs=-4"], ["num_envs=-4"]),

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from conftest import RAE_SMALL, XSRL_SMALL, rae_config, xsrl_config
-from xsrl_jax import population, population_rae, rae, representations, runs, train
+from xsrl_jax import evaluate, population, population_rae, rae, representations, runs, train
 from xsrl_jax.checkpoint import Checkpointer
 from xsrl_jax.logging import read_metrics
 
@@ -136,25 +136,28 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
     assert json.load(open(part / "s1" / "summary.json"))["epochs"] == 3
 
 
-def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tmp_path):
-    """The documented command (seeds= x algos=), as a user runs it: one run directory per member."""
+def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tmp_path, monkeypatch, capsys):
+    """The documented command (seeds= x algos=): a refusal as a user meets it (a subprocess); then the command through
+    the training CLI's ``main`` in this process (its programs are this file's population programs, traced once per
+    process), and the evaluation CLI's ``main`` on a member's directory."""
     root = tmp_path / "pop"
-    base = [sys.executable, "-m", "xsrl_jax.train", "env=pendulum", f"testset_dir={TESTSETS}", *XSRL_SMALL]
-    bad = subprocess.run(base + ["seeds=[0,x]", f"run_dir={root}"], cwd=ROOT, capture_output=True, text=True)
+    args = ["env=pendulum", f"testset_dir={TESTSETS}", *XSRL_SMALL]
+    bad = subprocess.run([sys.executable, "-m", "xsrl_jax.train", *args, "seeds=[0,x]", f"run_dir={root}"], cwd=ROOT,
+                         capture_output=True, text=True)
     assert bad.returncode == 2 and "'x' is not a seed" in bad.stderr and "Traceback" not in bad.stderr
     assert not root.exists()  # a refused command writes nothing
-    p = subprocess.run(base + ["seeds=[0,1]", "algos=[xsrl]", "max_epochs=1", f"run_dir={root}"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=3600)
-    assert p.returncode == 0, p.stderr[-3000:]
-    printed = json.loads(p.stdout[p.stdout.rfind("\n[") + 1:])  # the summaries, printed last
+    monkeypatch.setattr(sys, "argv", ["xsrl_jax.train", *args, "seeds=[0,1]", "algos=[xsrl]", "max_epochs=1",
+                                      f"run_dir={root}"])
+    train.main()  # no SystemExit: success
+    out = capsys.readouterr().out
+    printed = json.loads(out[out.rfind("\n[") + 1:])  # the summaries, printed last
     for seed, s in zip((0, 1), printed):
         d = root / f"xsrl_s{seed}"
         assert s["run_dir"] == str(d) and s["stopped"] == "max_epochs" and s["epochs"] == 1
         assert json.load(open(d / "config.json"))["seed"] == seed and json.load(open(d / "summary.json"))["epochs"] == 1
         assert "seeds=[0,1]" in open(d / "train.log").readline()
-    ev = subprocess.run([sys.executable, "-m", "xsrl_jax.evaluate", f"run_dir={root / 'xsrl_s1'}"], cwd=ROOT,
-                        capture_output=True, text=True, timeout=1800)
-    assert ev.returncode == 0, ev.stderr[-3000:]
+    evaluate.main([f"run_dir={root / 'xsrl_s1'}"])
+    assert "probes on the" in capsys.readouterr().out
     ev = json.load(open(root / "xsrl_s1" / "eval.json"))
     assert ev["epoch"] == 1 and np.isclose(ev["test_next_frame_error"], printed[1]["test_next_frame_error"], rtol=1e-5)
     # the transfer CLI's representation of a member (its frozen phi from the member's checkpoint)

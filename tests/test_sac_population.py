@@ -221,8 +221,8 @@ def test_members_take_the_members_formulation():
 
     for impl in ("auto", "lax", "fast", "matmul"):
         cfg = {"seed": 0, "repr": {"name": "xsrl", "run_dir": "r", "impl": impl}}
-        out = sp.members_config(cfg)
+        out = sp.member_transfer_config(cfg)
         assert out["repr"] == {**cfg["repr"], "impl": networks.members_impl(impl)} and cfg["repr"]["impl"] == impl
     assert networks.members_impl("auto") == ("matmul" if jax.default_backend() == "cpu" else "auto")
     gt = {"seed": 0, "repr": {"name": "ground_truth"}}
-    assert sp.members_config(gt) == gt
+    assert sp.member_transfer_config(gt) == gt

@@ -42,7 +42,6 @@ def test_cli_quick_preset_smoke(quick_run, tmp_path):
     assert json.load(open(run_dir / "summary.json"))["epochs"] == epochs
     assert Checkpointer(str(run_dir / "checkpoints")).latest_step() == epochs
     assert any(f.startswith("reconstruction") for f in os.listdir(run_dir / "images"))
-    assert any(f.endswith(".gif") for f in os.listdir(run_dir / "videos"))
     # evaluation CLI on the run
     out = subprocess.run([sys.executable, "-m", "xsrl_jax.evaluate", f"run_dir={run_dir}"], cwd=ROOT,
                          capture_output=True, text=True, timeout=600)

@@ -23,6 +23,8 @@ import shlex
 import sys
 from typing import Any, Callable, Iterable
 
+from xsrl_jax.config import IMPLS
+
 __all__ = ["ConfigError", "Refusal", "refusal", "validate", "cli", "RULES"]
 
 class ConfigError(ValueError):
@@ -118,7 +120,7 @@ NONNEG = Int(0)
 RATE = Num(0, open_lo=True)
 WEIGHT = Num(0)
 INIT = OneOf("torch", "flax")
-IMPL = OneOf("auto", "lax", "fast", "matmul")
+IMPL = OneOf("auto", *IMPLS)
 EARLY_STOPPING = {"early_stopping.enabled": BOOL, "early_stopping.window": POS, "early_stopping.patience": POS,
                   "early_stopping.min_epochs": NONNEG, "early_stopping.rel_tol": WEIGHT}
 RUN = {"seed": NONNEG, "compile_cache": Optional(ANY_STR), "run_dir": STR, "resume": OneOf(True, False, "auto"),
@@ -347,7 +349,8 @@ def check_rae(cfg: dict) -> None:
     if rcfg.explor and starts is not None and starts.policy and not rcfg.explor_policy:
         raise ConfigError(f"rae.explor=true on {name} takes half its steps from a ground-truth SAC policy: pass "
                           f"rae.explor_policy=<run dir of `python -m xsrl_jax.transfer env={name} repr=ground_truth`>")
-    _check_env_options(name, cfg["env"].get("options") or {}, starts.mode if rcfg.explor and starts is not None else "srl")
+    mode = starts.mode if rcfg.explor and starts is not None else "srl"
+    _check_env_options(name, cfg["env"].get("options") or {}, mode)
 
 
 def check_transfer(cfg: dict) -> None:

@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 
 ALGOS = ("xsrl", "xsrl_maxent", "xsrl_random")
+# the convolution formulations of xsrl_jax.networks (``impl``); "auto" picks among the first two per layer
+IMPLS = ("lax", "fast", "matmul")
 IMAGE_PIXELS = 3 * 64 * 64  # spec 5: RAE pp = prod([3, 64, 64]) / state_dim (not multiplied by n_stack)
 
 

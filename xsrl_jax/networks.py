@@ -34,6 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from xsrl_jax.config import IMPLS  # what resolve_impl returns
+
 LEAKY = 0.2
 KSIZE = 5
 _DN = ("NHWC", "HWIO", "NHWC")
@@ -122,7 +124,6 @@ AUTO_CPU_LARGE: dict[str, str] = {"alpha_conv1": "fast", "alpha_conv2": "fast"}
 # (scripts/bench_networks.py --layers --members 2, BENCHMARKS.md "Networks under vmap": alpha conv1-3 with XLA conv
 # 7-9x, omega's sub-pixel convs 7-10x slower vmapped than as 2 solo calls; as matmuls equal).
 MEMBERS_CPU_IMPL = "matmul"
-IMPLS = ("lax", "fast", "matmul")  # what resolve_impl returns; "auto" picks among the first two
 
 
 def members_impl(impl: str) -> str:

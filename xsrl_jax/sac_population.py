@@ -350,7 +350,7 @@ def train(renv: ReprEnv, scfg: SACConfig, seeds: Sequence[int], frozen: Sequence
 
 
 # ------------------------------------------------------------------------------------------------ the CLI
-def members_config(cfg: dict) -> dict:
+def member_transfer_config(cfg: dict) -> dict:
     """A transfer config with its representation's ``impl`` (pixel representations) as a population's member takes
     it (:func:`xsrl_jax.networks.members_impl`); other configs unchanged."""
     if "impl" not in (cfg.get("repr") or {}):
@@ -378,7 +378,7 @@ def run(cfgs: list[dict]) -> list[dict]:
     if len(set(dirs)) != len(dirs):
         raise ConfigError(f"population members need distinct run_dir, got {[c['run_dir'] for c in cfgs]}")
     runner.setup(cfgs[0])
-    trs = [transfer.TransferRun(members_config(c)) for c in cfgs]  # every refusal before anything is written
+    trs = [transfer.TransferRun(member_transfer_config(c)) for c in cfgs]  # every refusal before anything is written
     results: list[dict | None] = [None] * len(trs)
     for idx in groups(trs):
         for i, r in zip(idx, _run_group([trs[i] for i in idx])):
