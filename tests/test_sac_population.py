@@ -181,7 +181,12 @@ def test_representation_parameters_are_member_data(runs):
     renv = ReprEnv(gt.env, linear)
     assert sp.program_key(renv) == sp.program_key(ReprEnv(gt.env, dataclasses.replace(linear, frozen=2 * eye)))
     assert sp.program_key(renv) != sp.program_key(gt)
-    _, state, _ = sp.train(renv, runs["scfg"], [3, 3], frozen=[eye, 2 * eye])
+    # the training programs alone (sp.train's init, prefill and epoch without its evaluations, which only draw
+    # from the members' evaluation keys): the same training state as sp.train's
+    progs, frozen = sp.make_programs(renv, runs["scfg"]), sp.stack([eye, 2 * eye])
+    state = progs.prefill(progs.init(jnp.stack([sp.seed_key(3)] * 2), frozen), frozen)
+    for _ in range(progs.steps.evals_after_init):
+        state, _ = progs.epoch(state, frozen)
     norm, policy = state.training.normalizer_params, state.training.policy_params
     assert rel_dist(sp.member(policy, 0), runs["solo"][3]["params"][1]) < RTOL
     # member 1 trained on its own features: twice as large (its running std ~2x member 0's over the same env) and a
