@@ -28,14 +28,14 @@ class CheetahInfo(PhysicsInfo):
 @dataclasses.dataclass(frozen=True)
 class CheetahConfig(TorqueConfig):
     substeps: int = 4  # spec 2.2: 0.0165 s in 4 sub-steps
-    # PyBullet's damping, hard limits and hard contacts are options here, not yet the default: with all three the
-    # zero-action cheetah rests at PyBullet's torso height (0.304 m) for ~10 decisions but sinks to 0.252 m (below
-    # the alive threshold 0.3) within 100, earlier than plain MuJoCo does (~75 decisions); with MuJoCo's contacts it
-    # buckles within 10. Turn them on with link_damping=0.04, joint_limits='bullet', contacts='bullet'.
-    link_damping: float = 0.0
+    # PyBullet's link damping is on (TorqueConfig's 0.04: before the first contact qpos follows PyBullet's to 1e-6
+    # after a decision, 2e-5 to 5e-3 without it); its hard limits and hard contacts are options, not the default:
+    # MJX's soft contacts do not hold PyBullet's rest at zero action (the cheetah sinks to 0.252 m after ~45
+    # decisions, with or without the damping), and with the hard limits as well it sinks within 10 (BENCHMARKS.md,
+    # "Parity").
     joint_limits: str = "mujoco"
     contacts: str = "mujoco"  # 'bullet': hard floor contacts with Bullet's ERP 0.9 (envs_mjx.physics); 'mujoco'
-    stale_link_poses: bool = True  # spec 2.4: the original reads link poses one sub-step behind the joints
+    stale_link_poses: bool = True  # spec 2.4: the original reads link poses (and so velocities) a sub-step stale
     late_progress: bool = True  # spec 2.4: the original's progress term is one physics step late
 
     def __post_init__(self):
@@ -112,6 +112,12 @@ class Cheetah(TorqueEnv):
         (2 (q - mid) / (hi - lo), 0.1 qdot), clipped to +-5 as pybullet_envs does."""
         z = data.xpos[self._torso, 2]
         v = jnp.array([data.qvel[0], 0.0, data.qvel[1]])  # torso origin = its COM; planar, yaw = 0
+        if self.config.stale_link_poses:
+            # PyBullet's link velocity read without forward kinematics: the current velocity in the link's frame,
+            # turned to the world by the link's stale orientation (one sub-step's pitch change behind)
+            c, s = jnp.cos(data.qpos[2]), jnp.sin(data.qpos[2])
+            fresh = jnp.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # rotation about y by rooty
+            v = data.xmat[self._torso] @ (fresh.T @ v)
         roll, pitch, _ = _rpy(data.xquat[self._torso])
         q, qd = data.qpos[3:], data.qvel[3:]
         joints = jnp.stack([(q - self._joint_mid) / self._joint_half, 0.1 * qd], -1).reshape(-1)

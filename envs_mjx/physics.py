@@ -21,8 +21,9 @@ same, but three things of PyBullet are not in the file and MuJoCo does not do th
 
 :func:`bullet_step` is one MJX sub-step with the damping forces computed from the same forward pass as the
 step (no second kinematics pass). The pendulum has the damping and the hard limits by default (it then follows
-PyBullet's to ~1e-6 in qpos over 250 decisions off the limits); for the cheetah all three are options
-(``CheetahConfig``: with them it still sinks below PyBullet's rest height at zero action).
+PyBullet's to ~1e-6 in qpos over 250 decisions off the limits); the cheetah has the damping by default and the hard
+limits and contacts as options (``CheetahConfig``: with them it sinks below PyBullet's rest height at zero action
+sooner than without).
 """
 
 from __future__ import annotations

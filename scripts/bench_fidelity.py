@@ -5,7 +5,8 @@ MuJoCo (``link_damping=0, joint_limits='mujoco'``; the cheetah also ``contacts='
 
 Variants: ``faithful`` (the default, ``envs_mjx.make(name)``), ``plain`` and, for the cheetah, ``bullet_physics``
 (the default with its PyBullet-like physics options on: ``link_damping=0.04, joint_limits='bullet',
-contacts='bullet'``; the cheetah's default physics is MuJoCo's, only its readout is the original's).
+contacts='bullet'``; the cheetah's default is MuJoCo's contacts and soft limits with PyBullet's link damping and
+the original's readout).
 Each rate is agent-steps/s of ``VecEnv.step`` (a jitted ``lax.scan`` of ``--steps`` decisions), with and without
 pixels. The variants are timed alternately, ``--rounds`` times each, in one process, and each one's time over
 plain's is taken per round (median reported): on a shared, noisy CPU only the side-by-side ratio means something.

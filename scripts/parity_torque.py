@@ -19,11 +19,12 @@ Both engines read the same MJCF file (``envs_mjx/assets/NAME.xml``). The script
    progress), image agreement (PSNR of the 64x64 observation stacks pooled over the decisions; silhouette IoU at
    96x96 of our renderer's geom-id mask against PyBullet's segmentation mask, after each decision);
 4. separates the causes: ``pairs`` holds ``mjx`` (the shipped env, ``envs_mjx.make(name)``: for the pendulum
-   PyBullet's link damping and hard joint limits, for the cheetah MuJoCo's physics with the original's readout,
-   ``envs_mjx.physics``), ``mjx_damped`` (plain + the link damping only), ``mjx_plain`` (plain MuJoCo, the old
-   default: ``link_damping=0, joint_limits='mujoco'``, ...) and, for the cheetah, ``mjx_bullet`` (the shipped env
-   with all three PyBullet-like physics options: damping, hard limits, hard contacts) against ``bullet`` (the
-   original), and ``mjx_plain`` against ``bullet_undamped`` (``link_damping=0``);
+   PyBullet's link damping and hard joint limits, for the cheetah PyBullet's link damping with MuJoCo's contacts and
+   soft limits and the original's readout, ``envs_mjx.physics``), ``mjx_damped`` (plain + the link damping only),
+   ``mjx_plain`` (plain MuJoCo, the old default: ``link_damping=0, joint_limits='mujoco'``, ...) and, for the
+   cheetah, ``mjx_bullet`` (the shipped env with all three PyBullet-like physics options: damping, hard limits,
+   hard contacts) against ``bullet`` (the original), and ``mjx_plain`` against ``bullet_undamped``
+   (``link_damping=0``);
    ``renderer_same_state`` renders MJX's own states in PyBullet too (both renderers on the same state);
    ``bullet_nondeterminism`` repeats the sequences (random, sinusoid; the cheetah's zero too) ``--repeats`` times
    without ``deterministicOverlappingPairs`` (the original's setting) and reports their spread, the tolerance any
@@ -74,7 +75,8 @@ pendulum_swingup = swingup_controller(envs_mjx.make("pendulum").mj_model)  # the
 
 VARIANTS = {
     "mjx": "the shipped MJX env (envs_mjx.make(name)): pendulum with PyBullet's link damping and hard limits, "
-           "cheetah with MuJoCo's physics and the original's readout (stale link poses, late progress)",
+           "cheetah with PyBullet's link damping, MuJoCo's contacts and soft limits and the original's readout "
+           "(stale link poses, late progress)",
     "mjx_damped": "MJX with PyBullet's link damping only (the model file's soft limits and contacts)",
     "mjx_plain": "plain MuJoCo (the old default): no link damping, the file's soft limits and contacts",
     "mjx_bullet": "the shipped cheetah with all PyBullet-like physics options: link damping 0.04, hard joint limits, "

@@ -81,6 +81,20 @@ def test_cheetah_reward_terms_and_contacts():
     np.testing.assert_allclose(prog[1:], np.asarray(tr["reward_terms"]["progress"])[:-1], rtol=0, atol=1e-6)
     assert out.info["feet_contact"].shape == (2,)
     assert float(np.asarray(out.info["feet_contact"]).sum()) == 0  # still in the air after one decision
+    # before any contact the shipped cheetah (PyBullet's link damping) follows the original's (the PyBullet twin) to
+    # 1e-6 in qpos (measured 6.5e-7; MuJoCo without the damping 5e-3) and in the ground truth it reads (the torso's
+    # pose and velocity as the original reads them, one sub-step stale)
+    from envs_bullet.torque import TorqueBulletEnv
+
+    bullet = TorqueBulletEnv("cheetah", render=False)
+    bullet.reset()
+    obs, reward, _, _ = bullet.step(np.asarray(action))
+    qpos, _ = bullet.get_state()
+    bullet.close()
+    np.testing.assert_allclose(np.asarray(out.pipeline_state.qpos, np.float64), qpos, rtol=0, atol=1e-6)
+    assert abs(float(out.reward) - reward) < 5e-5  # measured 7.7e-6 (without the damping 6.6e-4)
+    gt = np.asarray(out.obs["ground_truth"])
+    np.testing.assert_allclose(gt, obs["ground_truth"], rtol=0, atol=1e-5)  # measured 1.9e-6 (a fresh velocity: 1.7e-3)
 
 
 def test_options_are_checked():
