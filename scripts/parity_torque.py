@@ -26,8 +26,9 @@ Both engines read the same MJCF file (``envs_mjx/assets/NAME.xml``). The script
    hard contacts) against ``bullet`` (the original), and ``mjx_plain`` against ``bullet_undamped``
    (``link_damping=0``);
    ``renderer_same_state`` renders MJX's own states in PyBullet too (both renderers on the same state);
-   ``bullet_nondeterminism`` repeats the sequences (random, sinusoid; the cheetah's zero too) ``--repeats`` times
-   without ``deterministicOverlappingPairs`` (the original's setting) and reports their spread, the tolerance any
+   ``bullet_nondeterminism`` repeats the sequences (random, sinusoid; the cheetah's zero too) ``--repeats`` times,
+   each run in a process of its own, without ``deterministicOverlappingPairs`` (the original's setting: which
+   trajectory it gives depends on the process) and reports their spread, the tolerance any
    contact-rich comparison has anyway; with >= 3 repeats, ``bullet_envelope`` says how often each MJX variant lies
    inside that ensemble's envelope against how often one PyBullet run lies inside the others'
    (``parity_ensemble.envelope``), ``bullet_ensemble_returns`` the returns against the ensemble's range, and
@@ -225,16 +226,19 @@ def renderer_only(name: str, run: dict, every: int = 10) -> dict:
             "pixels_psnr": float(10 * np.log10(255.0**2 / np.mean(mses))), "initial_iou_96": ious[0]}
 
 
-def nondeterminism(name: str, actions: np.ndarray, reference: dict, repeats: int,
-                   horizons=HORIZONS) -> tuple[dict, list[dict]]:
-    """The original's set-up (no deterministicOverlappingPairs) repeated, each in a fresh client, against the
-    deterministic run ``reference``: the spread the original itself has (spec 13). Also checks that the
-    deterministic set-up repeats exactly. Returns the report and the repeats."""
-    runs = []
-    for _ in range(repeats):
-        env = torque.TorqueBulletEnv(name, render=False, deterministic=False)
-        runs.append(run_bullet(env, actions))
-        env.close()
+def nondeterminism(name: str, sequences: dict[str, np.ndarray], references: dict[str, dict], repeats: int,
+                   horizons=HORIZONS) -> tuple[dict, dict[str, list[dict]]]:
+    """The original's set-up (no deterministicOverlappingPairs) repeated, each run in a fresh process
+    (``parity_ensemble.fresh_process_runs``), against the deterministic runs ``references`` (sequence name -> run):
+    the spread the original itself has (spec 13). Also checks that the deterministic set-up repeats exactly.
+    Returns the report and the runs per sequence."""
+    ensembles = parity_ensemble.fresh_process_runs(name, sequences, repeats)
+    report = {seq: _spread(name, sequences[seq], references[seq], ensembles[seq], horizons) for seq in sequences}
+    return report, ensembles
+
+
+def _spread(name: str, actions: np.ndarray, reference: dict, runs: list[dict], horizons) -> dict:
+    repeats = len(runs)
     again = torque.TorqueBulletEnv(name, render=False)
     det = run_bullet(again, actions)
     again.close()
@@ -248,7 +252,7 @@ def nondeterminism(name: str, actions: np.ndarray, reference: dict, repeats: int
         out[str(h)] = {"qpos_rmse_vs_deterministic_max": max(rm), "return_deterministic": float(
             reference["reward"][:h].sum()), "return_nondeterministic_min": min(ret),
             "return_nondeterministic_max": max(ret)}
-    return out, runs
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------- sequences
@@ -414,11 +418,11 @@ def main(argv=None) -> dict:
         report["slider_limit_reached"] = {seq: bool(np.abs(r["bullet"]["qpos"][:, 0]).max() > 0.999)
                                           for seq, r in runs.items()}
     if args.repeats > 0:
-        report["bullet_nondeterminism"] = {}
-        ensembles = {}
-        for seq in (("zero",) if name == "cheetah" else ()) + ("random", "sinusoid"):
-            nd, ensembles[seq] = nondeterminism(name, seqs[seq], runs[seq]["bullet"], args.repeats, horizons)
-            report["bullet_nondeterminism"][seq] = nd
+        chosen = (("zero",) if name == "cheetah" else ()) + ("random", "sinusoid")
+        report["bullet_nondeterminism"], ensembles = nondeterminism(
+            name, {seq: seqs[seq] for seq in chosen}, {seq: runs[seq]["bullet"] for seq in chosen}, args.repeats,
+            horizons)
+        for seq in chosen:
             runs[seq]["bullet_nondeterministic"] = ensembles[seq][0]
         lap("bullet_nondeterminism")
         if args.repeats >= 3:
