@@ -62,14 +62,21 @@ def test_state_at_builds_the_observation():
         env.state_at(jnp.zeros(3), jnp.zeros(2))
 
 
-def test_cheetah_reward_terms_and_contacts():
+@pytest.fixture(scope="module")
+def cheetah():
+    """The shipped cheetah without frames, its jitted reset and step_trace (one program each for this file's tests)."""
+    env = envs_mjx.make("cheetah", pixels=False)
+    return env, jax.jit(env.reset), jax.jit(env.step_trace)
+
+
+def test_cheetah_reward_terms_and_contacts(cheetah):
     """The cheetah's info holds the last physics step's alive / progress / electricity (reward = 4 x their sum) and
     the feet contacts; the original's progress is one physics step late: 0 on the first step after a reset."""
-    env = envs_mjx.make("cheetah", pixels=False)
-    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    env, reset, step_trace = cheetah
+    state = reset(jax.random.PRNGKey(0))
     assert set(state.info["reward_terms"]) == {"alive", "progress", "electricity"}
     action = jnp.full(6, 0.5)
-    out, trace = jax.jit(env.step_trace)(state, action)
+    out, trace = step_trace(state, action)
     terms = out.info["reward_terms"]
     assert float(out.reward) == pytest.approx(4 * sum(float(v) for v in terms.values()), rel=1e-6)
     assert float(terms["electricity"]) == pytest.approx(-0.1 * 0.25)
@@ -95,6 +102,31 @@ def test_cheetah_reward_terms_and_contacts():
     assert abs(float(out.reward) - reward) < 5e-5  # measured 7.7e-6 (without the damping 6.6e-4)
     gt = np.asarray(out.obs["ground_truth"])
     np.testing.assert_allclose(gt, obs["ground_truth"], rtol=0, atol=1e-5)  # measured 1.9e-6 (a fresh velocity: 1.7e-3)
+
+
+def test_cheetah_rests_at_pybullet_height_until_it_buckles(cheetah):
+    """Zero action for 100 decisions from the srl start: PyBullet's cheetah (the original's code path) lands and rests
+    at a torso height of 0.3038 m; the shipped MJX cheetah lands at the same height and stays within 5 mm of it for
+    decisions 10..40. Then it sinks (0.2997 at 45) and its back foot flips: it rests at 0.2514 (BENCHMARKS.md,
+    "Parity": no MuJoCo contact, solver or integrator setting holds PyBullet's rest), on its feet, not on the floor."""
+    from envs_bullet.torque import TorqueBulletEnv
+
+    _, reset, step_trace = cheetah
+    state, zero = reset(jax.random.PRNGKey(0)), jnp.zeros(6)
+    bullet = TorqueBulletEnv("cheetah", render=False)
+    bullet.reset()
+    z0 = float(state.pipeline_state.xpos[1, 2]) - float(state.pipeline_state.qpos[1])  # torso z = z0 + rootz
+    z_mjx, z_bullet = [], []
+    for _ in range(100):
+        state, _ = step_trace(state, zero)
+        bullet.step(np.zeros(6, np.float32))
+        z_mjx.append(float(state.pipeline_state.qpos[1]) + z0)
+        z_bullet.append(float(bullet.get_state()[0][1]) + z0)
+    bullet.close()
+    z_mjx, z_bullet = np.array(z_mjx), np.array(z_bullet)
+    np.testing.assert_allclose(z_bullet[9:], 0.3038, atol=1e-3)  # decisions 10..100
+    assert np.abs(z_mjx[9:40] - z_bullet[9:40]).max() < 5e-3  # measured 3.5e-3 at decision 40
+    assert z_mjx[9:].min() > 0.24  # after the buckle (0.2514 at decision 100) still on its feet
 
 
 def test_options_are_checked():
