@@ -28,11 +28,11 @@ class CheetahInfo(PhysicsInfo):
 @dataclasses.dataclass(frozen=True)
 class CheetahConfig(TorqueConfig):
     substeps: int = 4  # spec 2.2: 0.0165 s in 4 sub-steps
-    # PyBullet's link damping is on (TorqueConfig's 0.04: before the first contact qpos follows PyBullet's to 1e-6
-    # after a decision, 2e-5 to 5e-3 without it); its hard limits and hard contacts are options, not the default:
-    # MJX's soft contacts do not hold PyBullet's rest at zero action (the cheetah sinks to 0.252 m after ~45
-    # decisions, with or without the damping), and with the hard limits as well it sinks within 10 (BENCHMARKS.md,
-    # "Parity").
+    # PyBullet's link damping is on (TorqueConfig's 0.04: before the first contact and off the joint limits qpos
+    # follows PyBullet's to 1e-6 after a decision, 2e-5 to 5e-3 without it); its hard limits and hard contacts are
+    # options, not the default: MJX's soft contacts do not hold PyBullet's rest at zero action (the cheetah sinks
+    # below 0.3 m after ~43 decisions and its back foot flips at ~80, to 0.252 m, with or without the damping), and
+    # with the hard limits as well it sinks within 10 (BENCHMARKS.md, "Parity").
     joint_limits: str = "mujoco"
     contacts: str = "mujoco"  # 'bullet': hard floor contacts with Bullet's ERP 0.9 (envs_mjx.physics); 'mujoco'
     stale_link_poses: bool = True  # spec 2.4: the original reads link poses (and so velocities) a sub-step stale
@@ -63,6 +63,12 @@ class Cheetah(TorqueEnv):
         self._joint_half = np.asarray((hi - lo) / 2, np.float32)
         self._feet = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("bfoot", "ffoot")]
         self._z0 = float(self._qpos0[1] + mj.body_pos[self._torso][2])  # torso z at reset (spec 2.6 z - z_init)
+        # state_obs turns the torso's velocity by its orientation against rooty's angle: the torso must hang from
+        # the world by rootx, rootz, rooty (qpos 0..2, rooty about +y) with no rotation of its own
+        rooty = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, "rooty")
+        if not (mj.body_parentid[self._torso] == 0 and np.allclose(mj.body_quat[self._torso], [1, 0, 0, 0])
+                and mj.jnt_qposadr[rooty] == 2 and np.allclose(mj.jnt_axis[rooty], [0, 1, 0])):
+            raise ValueError(f"{self.xml}: the torso must hang from the world by rootx, rootz, rooty (about +y)")
 
     def init_qpos_qvel(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
         qpos = jnp.asarray(self._qpos0)

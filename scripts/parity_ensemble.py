@@ -146,9 +146,9 @@ def _bullet_rollouts(name: str, sequences: dict[str, np.ndarray]) -> dict[str, d
 def fresh_process_runs(name: str, sequences: dict[str, np.ndarray], repeats: int,
                        workers: int | None = None) -> dict[str, list[dict[str, np.ndarray]]]:
     """``repeats`` runs of the original's non-deterministic set-up, each in a fresh process (``workers`` at a time,
-    default the CPU count): sequence name -> the runs' ``{"qpos", "reward"}``."""
+    default the CPUs this process may use): sequence name -> the runs' ``{"qpos", "reward"}``."""
     ctx = multiprocessing.get_context("spawn")
-    workers = workers or os.cpu_count() or 1
+    workers = workers or len(os.sched_getaffinity(0))
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
         runs = list(pool.map(_bullet_rollouts, [name] * repeats, [sequences] * repeats))
     return {seq: [r[seq] for r in runs] for seq in sequences}

@@ -43,6 +43,7 @@ compiling the MJX variants.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -72,7 +73,12 @@ from envs_mjx.cheetah import ALIVE_Z  # noqa: E402
 from envs_mjx.cheetah import gait as cheetah_gait  # noqa: E402
 from envs_mjx.pendulum import swingup_controller  # noqa: E402
 
-pendulum_swingup = swingup_controller(envs_mjx.make("pendulum").mj_model)  # the test set's controller
+
+@functools.cache
+def pendulum_swingup():
+    """The pendulum test set's controller, built on first use (the ensemble's spawned processes import this file)."""
+    return swingup_controller(envs_mjx.make("pendulum").mj_model)
+
 
 VARIANTS = {
     "mjx": "the shipped MJX env (envs_mjx.make(name)): pendulum with PyBullet's link damping and hard limits, "
@@ -384,10 +390,10 @@ def main(argv=None) -> dict:
     seqs = sequences(name, mj.env.action_size, steps)
     runs: dict[str, dict] = {}
     if name == "pendulum":
-        closed = mj.run(policy=pendulum_swingup, steps=steps)
+        closed = mj.run(policy=pendulum_swingup(), steps=steps)
         seqs["swingup"] = closed["actions"]
         runs["swingup"] = {"mjx": closed}
-        closed_bullet = run_bullet(bullet, policy=pendulum_swingup, steps=steps)
+        closed_bullet = run_bullet(bullet, policy=pendulum_swingup(), steps=steps)
         report["swingup_closed_loop"] = {
             "return_mjx": float(closed["reward"].sum()), "return_bullet": float(closed_bullet["reward"].sum()),
             "upright_fraction_mjx": float(np.mean(np.cos(closed["qpos"][1:, 1]) > 0.9)),

@@ -1,4 +1,5 @@
-"""The MJX torque envs' physics API: physics steps per decision, ``state_at``, ``step_trace``, reward terms."""
+"""The MJX torque envs' physics API: physics steps per decision, ``state_at``, ``step_trace``, reward terms; the
+cheetah against its PyBullet twin (``envs_bullet``: pybullet is a test dependency)."""
 
 from __future__ import annotations
 
@@ -107,15 +108,19 @@ def test_cheetah_reward_terms_and_contacts(cheetah):
 def test_cheetah_rests_at_pybullet_height_until_it_buckles(cheetah):
     """Zero action for 100 decisions from the srl start: PyBullet's cheetah (the original's code path) lands and rests
     at a torso height of 0.3038 m; the shipped MJX cheetah lands at the same height and stays within 5 mm of it for
-    decisions 10..40. Then it sinks (0.2997 at 45) and its back foot flips: it rests at 0.2514 (BENCHMARKS.md,
-    "Parity": no MuJoCo contact, solver or integrator setting holds PyBullet's rest), on its feet, not on the floor."""
+    decisions 10..40. Then it sinks (below 0.3 from ~43) and its back foot flips (~80): it rests at 0.2514
+    (BENCHMARKS.md, "Parity": no MuJoCo contact, solver or integrator setting holds PyBullet's rest), on its feet,
+    not on the floor."""
+    import mujoco
+
     from envs_bullet.torque import TorqueBulletEnv
 
-    _, reset, step_trace = cheetah
+    env, reset, step_trace = cheetah
     state, zero = reset(jax.random.PRNGKey(0)), jnp.zeros(6)
     bullet = TorqueBulletEnv("cheetah", render=False)
     bullet.reset()
-    z0 = float(state.pipeline_state.xpos[1, 2]) - float(state.pipeline_state.qpos[1])  # torso z = z0 + rootz
+    torso = mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_BODY, "torso")
+    z0 = float(env.mj_model.body_pos[torso][2])  # torso z = z0 + rootz
     z_mjx, z_bullet = [], []
     for _ in range(100):
         state, _ = step_trace(state, zero)
