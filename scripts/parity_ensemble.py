@@ -10,15 +10,11 @@ mean over the same N envelopes). Both are reported per qpos component and for th
 identical and the envelope has zero width).
 
 Which of its trajectories the non-deterministic set-up gives depends on the process (the broadphase's pair order):
-repeats in one process mostly give the same trajectory again, so ``fresh_process_runs`` runs each member of the
-ensemble in a process of its own, as each run of the original is.
+repeats in one process mostly give the same trajectory again, so ``parity_torque.nondeterminism`` runs each member of
+the ensemble in a process of its own, as each run of the original is.
 """
 
 from __future__ import annotations
-
-import concurrent.futures
-import multiprocessing
-import os
 
 import numpy as np
 
@@ -123,32 +119,3 @@ def markdown(report: dict) -> list[str]:
                         f"{m['fallen_decisions']} |")
     return rows
 
-
-def _bullet_rollouts(name: str, sequences: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-    """One process's PyBullet runs of the original's set-up (no deterministicOverlappingPairs): qpos [T + 1, nq]
-    (the reset's first) and rewards [T] of each action sequence, each from a reset."""
-    from envs_bullet import torque
-
-    env = torque.TorqueBulletEnv(name, render=False, deterministic=False)
-    out = {}
-    for seq, actions in sequences.items():
-        env.reset()
-        qpos, rewards = [env.get_state()[0]], []
-        for a in actions:
-            _, r, _, _ = env.step(np.asarray(a, np.float32))
-            qpos.append(env.get_state()[0])
-            rewards.append(r)
-        out[seq] = {"qpos": np.asarray(qpos), "reward": np.asarray(rewards)}
-    env.close()
-    return out
-
-
-def fresh_process_runs(name: str, sequences: dict[str, np.ndarray], repeats: int,
-                       workers: int | None = None) -> dict[str, list[dict[str, np.ndarray]]]:
-    """``repeats`` runs of the original's non-deterministic set-up, each in a fresh process (``workers`` at a time,
-    default the CPUs this process may use): sequence name -> the runs' ``{"qpos", "reward"}``."""
-    ctx = multiprocessing.get_context("spawn")
-    workers = workers or len(os.sched_getaffinity(0))
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
-        runs = list(pool.map(_bullet_rollouts, [name] * repeats, [sequences] * repeats))
-    return {seq: [r[seq] for r in runs] for seq in sequences}

@@ -43,8 +43,10 @@ compiling the MJX variants.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import functools
 import json
+import multiprocessing
 import os
 import platform
 import sys
@@ -234,13 +236,25 @@ def renderer_only(name: str, run: dict, every: int = 10) -> dict:
 
 def nondeterminism(name: str, sequences: dict[str, np.ndarray], references: dict[str, dict], repeats: int,
                    horizons=HORIZONS) -> tuple[dict, dict[str, list[dict]]]:
-    """The original's set-up (no deterministicOverlappingPairs) repeated, each run in a fresh process
-    (``parity_ensemble.fresh_process_runs``), against the deterministic runs ``references`` (sequence name -> run):
-    the spread the original itself has (spec 13). Also checks that the deterministic set-up repeats exactly.
-    Returns the report and the runs per sequence."""
-    ensembles = parity_ensemble.fresh_process_runs(name, sequences, repeats)
+    """The original's set-up (no deterministicOverlappingPairs) repeated, each run in a process of its own (which
+    trajectory that set-up gives depends on the process; repeats in one process mostly repeat one), against the
+    deterministic runs ``references`` (sequence name -> run): the spread the original itself has (spec 13). Also
+    checks that the deterministic set-up repeats exactly. Returns the report and the runs per sequence."""
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(len(os.sched_getaffinity(0)), mp_context=ctx,
+                                                max_tasks_per_child=1) as pool:
+        runs = list(pool.map(_nondeterministic_runs, [name] * repeats, [sequences] * repeats))
+    ensembles = {seq: [r[seq] for r in runs] for seq in sequences}
     report = {seq: _spread(name, sequences[seq], references[seq], ensembles[seq], horizons) for seq in sequences}
     return report, ensembles
+
+
+def _nondeterministic_runs(name: str, sequences: dict[str, np.ndarray]) -> dict[str, dict]:
+    """One process's runs of the original's set-up, one per action sequence, each from a reset."""
+    env = torque.TorqueBulletEnv(name, render=False, deterministic=False)
+    out = {seq: run_bullet(env, actions) for seq, actions in sequences.items()}
+    env.close()
+    return out
 
 
 def _spread(name: str, actions: np.ndarray, reference: dict, runs: list[dict], horizons) -> dict:
