@@ -74,6 +74,12 @@ def _train_cli(run_dir: str, args: list[str]) -> subprocess.CompletedProcess:
     return p
 
 
+# Env options for tests that step an env's programs with in-range actions: no range check. The check is a host
+# callback inside the jitted step (tests/test_envs.py tests it), and JAX keeps no program with a host callback in the
+# persistent compilation cache: each env instance's step would compile again, in every test and process.
+UNCHECKED = {"check_actions": False}
+
+
 QUICK_EPOCHS = 2
 # no video (the small run makes one: tests/test_cli.py): its rollout would be one more program of this config
 QUICK_RUN = ["preset=quick", f"max_epochs={QUICK_EPOCHS}", "video_every=0"]
@@ -91,9 +97,11 @@ def quick_run() -> str:
 # CLI): 4 agents (two per policy), 16-step epochs, intrinsic sampling every 2 steps, policy updates every 8, the
 # convolutions as matmuls (impl=matmul: the formulation a population takes on CPU for impl=auto, so that a
 # population's member and the solo run compute the same formulas, tests/test_population.py). One configuration:
-# its programs (init, epoch, evaluation) compile once per pytest run, in process or in a CLI subprocess.
+# its programs (init, epoch, evaluation) compile once per pytest run, in process or in a CLI subprocess. No probes
+# after each epoch (phi over the probe set, ~1.5 s of CPU an epoch): the quick run has them (tests/test_probes.py).
 XSRL_SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epoch_steps=16", "video_every=0",
-              "progress=false", "tensorboard=false", "early_stopping.enabled=false", "algo.impl=matmul"]
+              "progress=false", "tensorboard=false", "early_stopping.enabled=false", "algo.impl=matmul",
+              "probe_every=0"]
 # the tests' small RAE on the pendulum: 2 agents, 8-step epochs, no probes, the convolutions as matmuls
 RAE_SMALL = ["num_envs=2", "rae.epoch_steps=8", "progress=false", "tensorboard=false", "early_stopping.enabled=false",
              "probe_every=0", "rae.impl=matmul"]

@@ -17,6 +17,7 @@ import pytest
 
 import pybullet  # noqa: F401  (pinned in the lock file: a missing one is an error, not a skip)
 import envs_mjx
+from conftest import UNCHECKED
 from envs_bullet import model_parity, torque
 
 NAMES = ["pendulum", "cheetah"]
@@ -191,8 +192,8 @@ def _bullet_one_step(env, qpos, qvel, action):
 
 def test_pendulum_one_step_agreement():
     # physics and reward only (no frames to render): PyBullet's link damping and hard limits (the default) and not
-    shipped = envs_mjx.make("pendulum", pixels=False)
-    plain = envs_mjx.make("pendulum", pixels=False, link_damping=0.0, joint_limits="mujoco")
+    shipped = envs_mjx.make("pendulum", pixels=False, **UNCHECKED)
+    plain = envs_mjx.make("pendulum", pixels=False, link_damping=0.0, joint_limits="mujoco", **UNCHECKED)
     original = torque.TorqueBulletEnv("pendulum", render=False)
     undamped = torque.TorqueBulletEnv("pendulum", render=False, link_damping=0.0)
     for (qpos, qvel), a in zip(STATES, ([0.7], [-0.4], [1.0])):
@@ -224,7 +225,7 @@ def test_pendulum_50_decisions_match_pybullet(seq):
     t = np.arange(steps)
     acts = np.zeros((steps, 1), np.float32) if seq == "zero" else \
         (0.3 * np.cos(2 * np.pi * t / 20))[:, None].astype(np.float32)
-    env = envs_mjx.make("pendulum", pixels=False)
+    env = envs_mjx.make("pendulum", pixels=False, **UNCHECKED)
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     bullet = torque.TorqueBulletEnv("pendulum", render=False)

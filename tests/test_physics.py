@@ -9,17 +9,18 @@ import numpy as np
 import pytest
 
 import envs_mjx
+from conftest import UNCHECKED
 from envs_mjx.base import PHYSICS_DT
 
 TRACED = [(4, 3), (1, 1), (5, 3)]  # the default, a single step, and more steps than frames
-PAIRS = [(2, 2), (3, 3), (4, 4), (4, 1), (6, 2)]  # and these: eight pairs counted in all
+PAIRS = [(3, 3), (4, 1), (6, 2)]  # and these: as many frames as steps, one frame, two: six pairs counted in all
 
 
 @pytest.mark.parametrize("action_repeat,n_stack", PAIRS)
 def test_physics_steps_per_decision(action_repeat, n_stack):
     """One decision of the env's step is exactly ``action_repeat`` physics steps, whatever ``n_stack`` (MJX's clock
     counts them)."""
-    env = envs_mjx.make("pendulum", action_repeat=action_repeat, n_stack=n_stack, pixels=False)
+    env = envs_mjx.make("pendulum", action_repeat=action_repeat, n_stack=n_stack, pixels=False, **UNCHECKED)
     state = env.state_at(jnp.array([0.1, 2.5]), jnp.array([0.3, -1.0]))
     out = jax.jit(env.step)(state, jnp.array([0.6]))
     assert float(out.pipeline_state.time) == pytest.approx(action_repeat * PHYSICS_DT, rel=1e-5)
@@ -30,7 +31,7 @@ def test_physics_steps_per_decision(action_repeat, n_stack):
 def test_step_trace_is_the_decision_step_by_step(action_repeat, n_stack):
     """The trace has one state per physics step and ends at the decision's state, which ``physics_step``
     reproduces step by step; the plain step is the same decision."""
-    env = envs_mjx.make("pendulum", action_repeat=action_repeat, n_stack=n_stack, pixels=False)
+    env = envs_mjx.make("pendulum", action_repeat=action_repeat, n_stack=n_stack, pixels=False, **UNCHECKED)
     state = env.state_at(jnp.array([0.1, 2.5]), jnp.array([0.3, -1.0]))
     action = jnp.array([0.6])
     out, trace = jax.jit(env.step_trace)(state, action)
@@ -38,7 +39,8 @@ def test_step_trace_is_the_decision_step_by_step(action_repeat, n_stack):
     assert trace["qpos"].shape == (action_repeat, 2) and trace["qvel"].shape == (action_repeat, 2)
     assert trace["reward_terms"]["upright"].shape == (action_repeat,)
     np.testing.assert_array_equal(trace["qpos"][-1], out.pipeline_state.qpos)
-    data = state.pipeline_state
+    # committed, as the step's outputs are (state_at ran op by op): the next calls reuse the first call's program
+    data = jax.device_put(state.pipeline_state, jax.devices()[0])
     step = jax.jit(env.physics_step)
     for k in range(action_repeat):
         data, terms, _ = step(data, action)
@@ -66,7 +68,7 @@ def test_state_at_builds_the_observation():
 @pytest.fixture(scope="module")
 def cheetah():
     """The shipped cheetah without frames, its jitted reset and step_trace (one program each for this file's tests)."""
-    env = envs_mjx.make("cheetah", pixels=False)
+    env = envs_mjx.make("cheetah", pixels=False, **UNCHECKED)
     return env, jax.jit(env.reset), jax.jit(env.step_trace)
 
 
@@ -76,7 +78,7 @@ def test_cheetah_reward_terms_and_contacts(cheetah):
     env, reset, step_trace = cheetah
     state = reset(jax.random.PRNGKey(0))
     assert set(state.info["reward_terms"]) == {"alive", "progress", "electricity"}
-    action = jnp.full(6, 0.5)
+    action = jnp.full(6, 0.5, jnp.float32)  # not jnp.full's weak type: the next test's signature, one program
     out, trace = step_trace(state, action)
     terms = out.info["reward_terms"]
     assert float(out.reward) == pytest.approx(4 * sum(float(v) for v in terms.values()), rel=1e-6)
@@ -84,7 +86,7 @@ def test_cheetah_reward_terms_and_contacts(cheetah):
     prog = np.asarray(trace["reward_terms"]["progress"])
     assert prog[0] == 0.0 and np.all(prog[1:] != 0)
     assert float(out.info["score"]) == pytest.approx(prog.sum(), rel=1e-6)
-    fresh = envs_mjx.make("cheetah", pixels=False, late_progress=False)
+    fresh = envs_mjx.make("cheetah", pixels=False, late_progress=False, **UNCHECKED)
     _, tr = jax.jit(fresh.step_trace)(jax.jit(fresh.reset)(jax.random.PRNGKey(0)), action)
     np.testing.assert_allclose(prog[1:], np.asarray(tr["reward_terms"]["progress"])[:-1], rtol=0, atol=1e-6)
     assert out.info["feet_contact"].shape == (2,)
