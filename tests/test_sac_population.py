@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import lowered_functions
 from xsrl_jax import representations, sac
 from xsrl_jax import sac_population as sp
 from xsrl_jax.cli_config import ConfigError
@@ -60,8 +61,9 @@ def runs():
     renv = ground_truth_env()
     scfg = sac.SACConfig(**SHORT)
     curve = []  # the solo run of member 1's seed (member 0's would cost another Brax run)
-    _, params, metrics = sac.train_sac(renv, scfg, SEEDS[1], lambda step, m: curve.append((int(step), m)))
-    solo = {SEEDS[1]: {"params": params, "curve": curve, "metrics": metrics}}
+    with lowered_functions() as lowered:
+        _, params, metrics = sac.train_sac(renv, scfg, SEEDS[1], lambda step, m: curve.append((int(step), m)))
+    solo = {SEEDS[1]: {"params": params, "curve": curve, "metrics": metrics, "lowered": list(lowered)}}
     curve = []
     progs, state, metrics = sp.train(renv, scfg, SEEDS, progress_fn=lambda step, ms: curve.append((int(step), ms)))
     return {"renv": renv, "scfg": scfg, "solo": solo, "progs": progs, "state": state, "curve": curve,
@@ -76,6 +78,8 @@ def test_members_follow_brax_train_sac(runs):
     steps = SHORT["num_timesteps"]
     # the same evaluation points (env steps) as Brax's loop
     assert [st for st, _ in runs["curve"]] == [st for st, _ in solo["curve"]] == [0, steps]
+    # Brax's two evaluations ran one program (xsrl_jax.brax_compat; without it the second traced and compiled again)
+    assert solo["lowered"].count("generate_eval_unroll") == 1, solo["lowered"]
     mine = sp.member(params, k)
     dist = rel_dist(mine, solo["params"])
     assert dist < RTOL, (s, dist)

@@ -46,6 +46,9 @@ def test_brax_compat_shim():
     brax_compat.install()
     assert hasattr(jax, "device_put_replicated") and not brax_compat.needed()
     assert brax_compat.install() is False  # idempotent
+    from brax.training import acting  # its Evaluator starts on the later evaluations' mesh (test_sac_population.py)
+
+    assert acting.Evaluator.__init__.xsrl_jax_shim and acting.Evaluator.__init__.__wrapped__.__name__ == "__init__"
 
 
 def test_score_normalisation_constants():
