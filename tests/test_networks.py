@@ -317,6 +317,11 @@ def test_layer_references(hw):
 
 
 @jax.jit(static_argnums=0)
+def randn(rng: np.random.Generator, shape, scale: float = 1.0) -> jax.Array:
+    """Standard-normal float32 test data drawn by numpy: ``jax.random.normal`` compiles a program per shape."""
+    return jnp.asarray(scale * rng.standard_normal(shape), jnp.float32)
+
+
 def _value_and_grads(f, x, w, ct):
     y, vjp = jax.vjp(f, x, w)
     return (y, *vjp(ct))
@@ -344,11 +349,11 @@ def _value_and_grads(f, x, w, ct):
     ],
 )
 def test_reformulated_layer_matches_lax(name, xshape, wshape, fast, direct):
-    kx, kw, kc = jax.random.split(jax.random.PRNGKey(7), 3)
-    x = jax.random.normal(kx, xshape)
-    w = jax.random.normal(kw, wshape) / math.sqrt(np.prod(wshape[:-1]))
+    rng = np.random.default_rng(7)
+    x = randn(rng, xshape)
+    w = randn(rng, wshape, 1 / math.sqrt(np.prod(wshape[:-1])))
     y_ref = direct(x, w)
-    ct = jax.random.normal(kc, y_ref.shape)
+    ct = randn(rng, y_ref.shape)
     got = _value_and_grads(fast, x, w, ct)
     ref = _value_and_grads(direct, x, w, ct)
     for tag, a, b in zip(("value", "d/dx", "d/dw"), got, ref):
@@ -522,8 +527,8 @@ def test_sample_action_distribution():
 )
 def test_conv_vjp_equals_lax(xs, ks, strides, padding, lhs_dilation):
     """The hand-written backward (canonical NHWC/HWIO convs; N.conv's CPU path) gives JAX's own gradients."""
-    x = jax.random.normal(jax.random.PRNGKey(0), xs)
-    k = jax.random.normal(jax.random.PRNGKey(1), ks)
+    rng = np.random.default_rng(0)
+    x, k = randn(rng, xs), randn(rng, ks)
 
     def ref(x, k):
         return lax.conv_general_dilated(x, k, strides, padding, lhs_dilation=lhs_dilation,
@@ -531,7 +536,7 @@ def test_conv_vjp_equals_lax(xs, ks, strides, padding, lhs_dilation):
 
     y0, vjp0 = jax.vjp(ref, x, k)
     y1, vjp1 = jax.vjp(lambda x, k: N.conv_canonical_vjp(x, k, strides, padding, lhs_dilation), x, k)
-    g = jax.random.normal(jax.random.PRNGKey(2), y0.shape)
+    g = randn(rng, y0.shape)
     np.testing.assert_allclose(y1, y0, rtol=1e-5, atol=1e-5)
     for a, b in zip(vjp1(g), vjp0(g)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)

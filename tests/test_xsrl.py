@@ -15,14 +15,16 @@ SPEC = xsrl.Spec(n_stack=3, action_dim=2)
 CFG = xsrl.XSRLConfig(num_envs=4, pi_batch_size=16, min_pi_update=32, epoch_steps=64)
 
 
-def _batch(key, B=4):
-    k = jax.random.split(key, 5)
-    o = jax.random.uniform(k[0], (B, 64, 64, 9))
-    o_next = jnp.clip(o + 0.1 * jax.random.normal(k[1], o.shape), 0, 1)
-    s = jax.random.normal(k[2], (B, CFG.state_dim))
-    a = jax.random.uniform(k[3], (B, SPEC.action_dim), minval=-1, maxval=1)
-    eps = jax.random.normal(k[4], (B, SPEC.action_dim))
-    return o, o_next, s, a, eps
+def _batch(seed: int, B=4):
+    """A random batch (observations, next observations, states, actions, noise), float32, drawn by numpy
+    (``jax.random`` compiles a program per shape)."""
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(size=(B, 64, 64, 9))
+    o_next = np.clip(o + 0.1 * rng.standard_normal(o.shape), 0, 1)
+    s = rng.standard_normal((B, CFG.state_dim))
+    a = rng.uniform(-1, 1, (B, SPEC.action_dim))
+    eps = rng.standard_normal((B, SPEC.action_dim))
+    return tuple(jnp.asarray(x, jnp.float32) for x in (o, o_next, s, a, eps))
 
 
 def test_schedule_follows_the_original():
@@ -38,7 +40,7 @@ def test_schedule_follows_the_original():
 def test_next_frame_loss_units_and_decrease():
     nets = xsrl.make_nets(CFG, SPEC)
     st = xsrl.init(CFG, SPEC, jax.random.PRNGKey(0))
-    o, o_next, s, a, _ = _batch(jax.random.PRNGKey(1))
+    o, o_next, s, a, _ = _batch(1)
     loss, s_next = xsrl.next_frame_loss(nets, st.phi, st.omega, o, s, a, o_next, 3)
     pred = jax.nn.sigmoid(nets.omega.apply(st.omega, s_next))
     manual = np.mean(np.sum((np.asarray(pred) - np.asarray(o_next)) ** 2, axis=(1, 2, 3))) / 3
@@ -60,7 +62,7 @@ def test_accumulated_gradients_equal_the_gradient_of_the_summed_loss():
     nets = xsrl.make_nets(CFG, SPEC)
     st0 = xsrl.init(CFG, SPEC, jax.random.PRNGKey(2))
     st0 = st0.replace(phi_old=jax.tree.map(lambda x: x * 0.9, st0.phi))  # phi' != phi, so r_LPB is non-zero
-    batches = [_batch(jax.random.PRNGKey(10 + i)) for i in range(3)]
+    batches = [_batch(10 + i) for i in range(3)]
     st = st0
     sample = jax.jit(lambda st, b: xsrl.sample_intrinsic(nets, CFG, st, b[0], b[2], b[2] * 0.5, b[3], b[4]))
     for b in batches:
