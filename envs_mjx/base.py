@@ -66,7 +66,9 @@ class EnvConfig:
     srl_stagger: int = 31  # VecEnv spreads horizons over srl_horizon + [0, srl_stagger]
     task_horizon: int = 250  # spec 2.4: 1000 physics steps = 250 decisions
     terminate_on_fall: bool = True  # task mode only: the env's own termination (cheetah's alive rule)
-    check_actions: bool = True  # raise on actions outside [-1, 1] (a host callback inside jit)
+    # raise on actions outside [-1, 1]: a host callback inside jit, which keeps the step's programs out of JAX's
+    # persistent compilation cache (each process compiles them again); the trainers and the transfer turn it off
+    check_actions: bool = True
     solver_iterations: int = 0  # > 0 overrides the model's <option iterations>
     ls_iterations: int = 0  # > 0 overrides the model's <option ls_iterations>
     fovy: float = 60.0  # spec 2.3
