@@ -316,12 +316,12 @@ def test_layer_references(hw):
 # --------------------------------------------------------------------------------------------------------------
 
 
-@jax.jit(static_argnums=0)
 def randn(rng: np.random.Generator, shape, scale: float = 1.0) -> jax.Array:
     """Standard-normal float32 test data drawn by numpy: ``jax.random.normal`` compiles a program per shape."""
     return jnp.asarray(scale * rng.standard_normal(shape), jnp.float32)
 
 
+@jax.jit(static_argnums=0)
 def _value_and_grads(f, x, w, ct):
     y, vjp = jax.vjp(f, x, w)
     return (y, *vjp(ct))
