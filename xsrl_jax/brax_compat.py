@@ -16,20 +16,14 @@ Tested in ``tests/test_transfer.py::test_brax_compat_shim``.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
-
 import functools
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 AXIS = "i"  # brax.training.agents.*.train._PMAP_AXIS_NAME
-
-
-def one_device_mesh(device: jax.Device | None = None) -> jax.sharding.Mesh:
-    """The mesh of :func:`device_put_replicated` on one device (axis :data:`AXIS`)."""
-    return jax.sharding.Mesh(np.array([device or jax.local_devices()[0]]), (AXIS,))
 
 
 def device_put_replicated(x: Any, devices: Sequence[jax.Device]) -> Any:
@@ -39,7 +33,7 @@ def device_put_replicated(x: Any, devices: Sequence[jax.Device]) -> Any:
         raise ValueError("device_put_replicated needs at least one device")
     # the axis is named as Brax's pmap axis ('i'): the replicated state then carries the same sharding as the pmap
     # outputs, and a program fed with either (Brax's first evaluation and the later ones) compiles once
-    mesh = one_device_mesh(devices[0]) if len(devices) == 1 else jax.sharding.Mesh(np.array(devices), (AXIS,))
+    mesh = jax.sharding.Mesh(np.array(devices), (AXIS,))
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(AXIS))
 
     def put(leaf):
@@ -58,8 +52,10 @@ def _evaluator_init(init):
     @functools.wraps(init)
     def wrapped(self, *args, **kwargs):
         init(self, *args, **kwargs)
-        if len(jax.local_devices()) == 1:  # the evaluation's outputs then live on one_device_mesh()
-            sharding = jax.sharding.NamedSharding(one_device_mesh(), jax.sharding.PartitionSpec())
+        devices = jax.local_devices()
+        if len(devices) == 1:  # the evaluations' outputs live on device_put_replicated's mesh of this device
+            sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(np.array(devices), (AXIS,)),
+                                                  jax.sharding.PartitionSpec())
             self._eval_state_to_donate = jax.device_put(self._eval_state_to_donate, sharding)
 
     wrapped.xsrl_jax_shim = True
