@@ -98,7 +98,7 @@ def quick_run() -> str:
 # convolutions as matmuls (impl=matmul: the formulation a population takes on CPU for impl=auto, so that a
 # population's member and the solo run compute the same formulas, tests/test_population.py). One configuration:
 # its programs (init, epoch, evaluation) compile once per pytest run, in process or in a CLI subprocess. No probes
-# after each epoch (phi over the probe set, ~1.5 s of CPU an epoch): the quick run has them (tests/test_probes.py).
+# after each epoch (phi over the probe set, ~1.3 s of CPU an epoch): the quick run has them (tests/test_probes.py).
 XSRL_SMALL = ["num_envs=4", "algo.pi_batch_size=8", "algo.min_pi_update=8", "algo.epoch_steps=16", "video_every=0",
               "progress=false", "tensorboard=false", "early_stopping.enabled=false", "algo.impl=matmul",
               "probe_every=0"]
