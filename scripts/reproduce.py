@@ -43,6 +43,24 @@ TRANSFER_REPRS = {"pendulum": ["ground_truth", "position", "open_loop", "random_
                   "cheetah": ["ground_truth", "open_loop", "random_network", "xsrl", "rae", "rae_explor"]}
 
 
+# A unit: what one GPU window makes (a pretraining family and every SAC population on it; "baselines" the
+# representations that need no pretraining; "figure6" the maze's Figure 6). Jobs by their name's last part.
+UNITS = {"xsrl": ("xsrl", "transfer/xsrl"),
+         "rae": ("transfer/ground_truth", "rae", "rae_explor", "transfer/rae", "transfer/rae_explor"),
+         "baselines": ("transfer/ground_truth", "transfer/position", "transfer/open_loop", "transfer/random_network"),
+         "figure6": ("figure6",)}
+
+
+def unit_jobs(unit: str, seeds: list[int], args) -> list:
+    """The jobs of one unit ``ENV/NAME`` (``maze/xsrl``; NAME one of ``UNITS``), in their order; a bad name is refused
+    with the valid ones."""
+    env, _, name = unit.partition("/")
+    if env not in ENVS or name not in UNITS or (name == "figure6" and env != "maze"):
+        valid = [f"{e}/{n}" for e in ENVS for n in UNITS if n != "figure6" or e == "maze"]
+        raise SystemExit(f"reproduce.py: unit {unit!r} is not valid; valid units: {valid}")
+    return [j for j in jobs_for(env, seeds, args) if j[0].split("/", 1)[1] in UNITS[name]]
+
+
 class Clock:
     def __init__(self, limit: float):
         self.t0, self.limit = time.monotonic(), limit
@@ -174,6 +192,8 @@ def jobs_for(env: str, seeds: list[int], args) -> list[tuple[str, list[str], str
     rae_q = ["rae_preset=quick"] if args.quick else []
     tr_q = ["preset=quick"] if args.quick else []
     srl_budget = [f"max_steps={args.srl_steps}"] if args.srl_steps else []
+    if getattr(args, "srl_time", 0):
+        srl_budget.append(f"max_time_s={int(args.srl_time)}")
     sac_budget = [f"sac.num_timesteps={args.sac_steps}"] if args.sac_steps else []
     if args.sac_evals:
         sac_budget.append(f"sac.num_evals={args.sac_evals}")
@@ -272,6 +292,10 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--out", default="runs/repro")
     p.add_argument("--srl-steps", type=int, default=0, help="XSRL/RAE step budget (0: early stopping only)")
+    p.add_argument("--srl-time", type=float, default=0,
+                   help="XSRL/RAE wall-clock budget per pretraining population, s (max_time_s; 0: none)")
+    p.add_argument("--unit", default=None,
+                   help="one unit ENV/NAME (NAME: " + ", ".join(UNITS) + "), e.g. maze/xsrl; --envs is then unused")
     p.add_argument("--sac-steps", type=int, default=0, help="SAC env steps per transfer run (0: the env's default)")
     p.add_argument("--sac-evals", type=int, default=0, help="learning-curve points per SAC run (0: the config's 100)")
     p.add_argument("--fig6-steps", type=int, default=40960)
@@ -286,7 +310,10 @@ def main(argv=None) -> int:
     clock = Clock(args.time_limit)
     os.makedirs(args.out, exist_ok=True)
     log: list[dict] = []
-    jobs = [j for env in args.envs for j in jobs_for(env, args.seeds, args)]
+    if args.unit:
+        jobs = unit_jobs(args.unit, args.seeds, args)
+    else:
+        jobs = [j for env in args.envs for j in jobs_for(env, args.seeds, args)]
     run_jobs(jobs, clock, log, args.min_job_s, parallel=args.parallel,
              marks={j[0] for j in jobs if j[0].endswith("figure6")},
              logdir=os.path.join(args.out, "logs") if args.parallel > 1 else None)

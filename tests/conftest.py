@@ -19,6 +19,13 @@ import uuid
 
 import pytest
 
+# PyTorch stands in as a module that raises RuntimeError when imported (tests/no_torch/torch), first on the path of
+# the tests and of every CLI they start: many users have PyTorch beside the project, which must never import it
+# (tensorboardX imports it whenever it can; importing it into a process that runs JAX's CUDA backend can kill it)
+NO_TORCH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "no_torch")
+sys.path.insert(0, NO_TORCH)
+os.environ["PYTHONPATH"] = os.pathsep.join([NO_TORCH, *filter(None, [os.environ.get("PYTHONPATH")])])
+
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "xsrl_jax_xla_cache"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")

@@ -14,7 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from xsrl_jax.logging import Progress, RunLogger, read_metrics
+from xsrl_jax.logging import Progress, RunLogger, _summary_writer_class, read_metrics
+
+_summary_writer_class()  # tensorboardX imported as the project imports it: without PyTorch (tests/conftest.py)
 
 
 def _masked_crc(data: bytes) -> int:
@@ -185,3 +187,25 @@ def test_progress():
     pb.close()
     out = buf.getvalue()
     assert pb.n == 20 and "20/50" in out and "loss=0.5" in out and "<" in out  # tqdm's elapsed<remaining (ETA)
+
+
+def test_tensorboard_writer_imports_no_pytorch(tmp_path):
+    """A fresh process (the tests' stand-in torch first on its path, which raises when imported) writes scalars,
+    images, a video strip and text to TensorBoard: tensorboardX is imported without PyTorch, and PyTorch is not
+    imported afterwards either."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from xsrl_jax.logging import RunLogger\n"
+            f"with RunLogger({str(tmp_path / 'run')!r}) as lg:\n"
+            "    lg.scalars(1, {'loss': 1.0}); lg.image(1, 'recon', np.full((8, 8, 3), 7, np.uint8))\n"
+            "    lg.video(1, 'policy', np.zeros((4, 8, 8, 3), np.uint8)); lg.text('note', 'x', 1)\n"
+            "assert 'torch' not in sys.modules, sys.modules.get('torch')\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    stand_in = subprocess.run([sys.executable, "-c", "import torch"], cwd=root, capture_output=True, text=True)
+    assert stand_in.returncode == 1 and "RuntimeError: xsrl-jax imported PyTorch" in stand_in.stderr
+    p = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    tags = {v.tag for _, v in summaries(str(tmp_path / "run"))}
+    assert {"loss", "recon", "policy/frames"} <= tags

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from conftest import RAE_SMALL, XSRL_SMALL, rae_config, xsrl_config
-from xsrl_jax import evaluate, population, population_rae, rae, representations, runs, train
+from xsrl_jax import evaluate, population, population_rae, rae, representations, runner, runs, train
 from xsrl_jax.checkpoint import Checkpointer
 from xsrl_jax.logging import read_metrics
 
@@ -94,7 +94,7 @@ def _files(run_dir):
     return {f for f in out if "tfevents" not in f and f"{os.sep}state{os.sep}" not in f}  # Orbax's own file names
 
 
-def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member(tmp_path):
+def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member(tmp_path, monkeypatch):
     def cfgs(root, **over):
         extra = [f"{k}={v}" for k, v in over.items()]
         return [xsrl_config(root / f"s{s}", XSRL_SMALL + [f"seed={s}", *extra]) for s in (0, 1)]
@@ -123,6 +123,15 @@ def test_driver_writes_solo_run_dirs_resumes_every_member_and_stops_a_nan_member
         _assert_same(ck(part / s).restore(tmpl, 2)[0], ck(tmp_path / "full" / s).restore(tmpl, 2)[0])
         la = [m["train/loss_next_obs"] for m in read_metrics(str(part / s))]
         assert la == [m["train/loss_next_obs"] for m in read_metrics(str(tmp_path / "full" / s))]
+
+    # a wall-clock budget (max_time_s, its clock 1000 s ahead at every reading): both members stop after the same
+    # first epoch, "max_time", with a summary (a finished run)
+    ticks = iter(range(0, 10**6, 1000))
+    monkeypatch.setattr(runner, "clock", lambda: float(next(ticks)))
+    timed = population.run(cfgs(tmp_path / "timed", max_epochs=3, max_time_s=1500))
+    monkeypatch.undo()
+    assert [(s["stopped"], s["epochs"]) for s in timed] == [("max_time", 1), ("max_time", 1)]
+    assert all(json.load(open(tmp_path / "timed" / s / "summary.json"))["stopped"] == "max_time" for s in ("s0", "s1"))
 
     # a NaN in member 0 (its saved omega poisoned): member 0 stops, its last good checkpoint kept; member 1 goes on
     c0 = ck(part / "s0")
@@ -164,6 +173,36 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
     env = representations.make_task_env("pendulum")
     rep = representations.make_repr(env, {"name": "xsrl", "run_dir": str(root / "xsrl_s0")})
     assert rep.dim == 20 and rep.meta["epoch"] == 1
+
+
+def test_pretraining_populations_as_reproduce_starts_them_never_import_pytorch(tmp_path):
+    """The XSRL and RAE populations as ``scripts/reproduce.py`` starts them (two CLI processes at once, TensorBoard
+    on, a run_dir template), with the tests' stand-in torch first on their path (tests/conftest.py), which raises
+    RuntimeError when imported: both finish, and every member's TensorBoard events hold its scalars and its
+    reconstruction image. (On a GPU machine with PyTorch installed, tensorboardX's import of PyTorch killed these
+    processes: ``Intel oneMKL FATAL ERROR: Cannot load libtorch_cpu.so``.) The programs are this file's (the same
+    small configurations), loaded from the persistent compilation cache."""
+    from test_logging import summaries
+
+    template = str(tmp_path / "srl" / "{env}_{algo}_s{seed}")
+    on = ["tensorboard=true", "max_epochs=1", f"testset_dir={TESTSETS}"]
+    small = [o for o in XSRL_SMALL if o != "tensorboard=false"]
+    rae_small = [o for o in RAE_SMALL if o != "tensorboard=false"]
+    cmds = [[sys.executable, "-m", "xsrl_jax.train", "env=pendulum", "algos=[xsrl]", "seeds=[0,1]",
+             f"run_dir={template}", "resume=false", *small, *on],
+            [sys.executable, "-m", "xsrl_jax.rae", "env=pendulum", "seeds=[0,1]", f"run_dir={template}",
+             "resume=false", *rae_small, *on]]
+    procs = [subprocess.Popen(c, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+    for c, p in zip(cmds, procs):
+        out, err = p.communicate(timeout=1800)
+        assert p.returncode == 0, f"{c}:\n{err[-3000:]}"
+        assert "PyTorch" not in err
+    for family in ("xsrl", "rae"):
+        for seed in (0, 1):
+            d = tmp_path / "srl" / f"pendulum_{family}_s{seed}"
+            assert json.load(open(d / "summary.json"))["epochs"] == 1
+            tags = {v.tag for _, v in summaries(str(d))}
+            assert {"steps_per_s", "reconstruction"} <= tags, (d, sorted(tags))
 
 
 # ------------------------------------------------------------------------------------------------------- RAE

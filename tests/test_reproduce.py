@@ -9,6 +9,8 @@ import sys
 import tarfile
 import time
 
+import pytest
+
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts"))
 
 import reproduce  # noqa: E402
@@ -141,3 +143,23 @@ def test_run_jobs_parallel_with_dependencies(tmp_path):
         os.remove(f)
     st = reproduce.run_jobs(jobs[:2], reproduce.Clock(3), [], 0.5, parallel=1)
     assert st["x"] == "cut" and st["y"] == "skipped"
+
+
+def test_a_unit_is_one_family_and_every_sac_population_on_it(tmp_path):
+    """``--unit ENV/NAME``: the pretraining population of one family and the SAC populations on its phi (maze/xsrl),
+    RAE's with the ground-truth policy RAE-explor needs, the baselines; ``--srl-time`` is the pretraining CLIs'
+    wall-clock budget; a bad unit is refused with the valid ones."""
+    args = _args(tmp_path, quick=False, srl_steps=163840, srl_time=780, sac_steps=480000)
+    jobs = reproduce.unit_jobs("maze/xsrl", [0, 1, 2, 3, 4], args)
+    assert [j[0] for j in jobs] == ["maze/xsrl", "maze/transfer/xsrl"]
+    assert "max_time_s=780" in jobs[0][1] and "max_steps=163840" in jobs[0][1] and "seeds=[0,1,2,3,4]" in jobs[0][1]
+    assert jobs[1][3] == jobs[0][2]  # SAC waits for every member's summary.json
+    assert [j[0] for j in reproduce.unit_jobs("pendulum/rae", [0], args)] == [
+        "pendulum/transfer/ground_truth", "pendulum/rae", "pendulum/rae_explor", "pendulum/transfer/rae",
+        "pendulum/transfer/rae_explor"]
+    assert {j[0] for j in reproduce.unit_jobs("maze/baselines", [0], args)} == {
+        "maze/transfer/ground_truth", "maze/transfer/open_loop", "maze/transfer/random_network"}
+    assert [j[0] for j in reproduce.unit_jobs("maze/figure6", [0], args)] == ["maze/figure6"]
+    for bad in ("maze/foo", "pendulum/figure6", "moon/xsrl"):
+        with pytest.raises(SystemExit, match="valid units: .*'maze/xsrl'"):
+            reproduce.unit_jobs(bad, [0], args)

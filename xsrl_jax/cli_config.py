@@ -124,7 +124,7 @@ IMPL = OneOf("auto", *IMPLS)
 EARLY_STOPPING = {"early_stopping.enabled": BOOL, "early_stopping.window": POS, "early_stopping.patience": POS,
                   "early_stopping.min_epochs": NONNEG, "early_stopping.rel_tol": WEIGHT}
 RUN = {"seed": NONNEG, "compile_cache": Optional(ANY_STR), "run_dir": STR, "resume": OneOf(True, False, "auto"),
-       "num_envs": POS, "max_steps": NONNEG, "max_epochs": POS, "eval_every": NONNEG, "recon_every": NONNEG,
+       "num_envs": POS, "max_steps": NONNEG, "max_epochs": POS, "max_time_s": NONNEG, "eval_every": NONNEG, "recon_every": NONNEG,
        "tensorboard": BOOL, "progress": BOOL, "checkpoint_keep": POS, "testset_dir": STR, "env.options": Rule(
            lambda v: isinstance(v, dict), "a mapping of env options"), **EARLY_STOPPING}
 RULES: dict[str, dict[str, Rule]] = {

@@ -68,6 +68,30 @@ def _safe_tag(tag: str) -> str:
     return tag.replace("/", "_").replace(os.sep, "_")
 
 
+def _summary_writer_class():
+    """tensorboardX's ``SummaryWriter``, imported without PyTorch.
+
+    ``tensorboardX.writer`` runs ``import torch`` at import time whenever it can (only to accept torch tensors);
+    this project never hands it one, and importing PyTorch into a process that already runs JAX's CUDA backend can
+    kill it (``Intel oneMKL FATAL ERROR: Cannot load libtorch_cpu.so``). While tensorboardX is first imported,
+    ``torch`` is marked missing in ``sys.modules`` (an ``ImportError``, which tensorboardX catches), unless the
+    process imported PyTorch itself before. The writer's methods this module calls (scalars, HWC images, text) call
+    no PyTorch."""
+    import sys
+
+    if "tensorboardX.writer" not in sys.modules and "torch" not in sys.modules:
+        sys.modules["torch"] = None  # type: ignore[assignment]  # `import torch` raises ImportError
+        try:
+            from tensorboardX import SummaryWriter
+        finally:
+            if sys.modules.get("torch", 0) is None:
+                del sys.modules["torch"]
+        return SummaryWriter
+    from tensorboardX import SummaryWriter
+
+    return SummaryWriter
+
+
 def _as_uint8_image(img, what: str) -> np.ndarray:
     a = np.asarray(img)
     if a.dtype != np.uint8:
@@ -88,8 +112,7 @@ class RunLogger:
         self.metrics_path = os.path.join(self.run_dir, METRICS_FILE)
         self._writer = None
         if tensorboard:
-            from tensorboardX import SummaryWriter
-
+            SummaryWriter = _summary_writer_class()
             # tensorboardX names event files by the second and opens them with 'wb': a run restarted within the
             # same second would truncate the previous one's events, hence a unique suffix
             self._writer = SummaryWriter(

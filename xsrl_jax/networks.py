@@ -123,15 +123,19 @@ AUTO_CPU_LARGE: dict[str, str] = {"alpha_conv1": "fast", "alpha_conv2": "fast"}
 # the sub-pixel convs of "fast"), while the matmul formulations batch over members at the solo cost
 # (scripts/bench_networks.py --layers --members 2, BENCHMARKS.md "Networks under vmap": alpha conv1-3 with XLA conv
 # 7-9x, omega's sub-pixel convs 7-10x slower vmapped than as 2 solo calls; as matmuls equal).
+# On the GPU too (H200, maze, 32 agents a member, a profile of the vmapped epoch): 16 members with every convolution
+# as a matmul stepped at 854 member-steps/s (GPU busy 90 %), against 399 for cuDNN's grouped convolutions (impl=lax,
+# H100; BENCHMARKS.md "Populations").
 MEMBERS_CPU_IMPL = "matmul"
+MEMBERS_GPU_IMPL = "matmul"
 
 
 def members_impl(impl: str) -> str:
-    """The ``impl`` of a program that vmaps over population members: ``"auto"`` is ``MEMBERS_CPU_IMPL`` on CPU
-    (see above); otherwise ``impl`` unchanged (GPU: "lax", cuDNN's grouped convolutions, not measured against the
-    alternatives). Same parameters for every impl, so a member's checkpoint is a solo run's."""
-    if impl == "auto" and jax.default_backend() == "cpu":
-        return MEMBERS_CPU_IMPL
+    """The ``impl`` of a program that vmaps over population members: ``"auto"`` is ``MEMBERS_CPU_IMPL`` on CPU and
+    ``MEMBERS_GPU_IMPL`` elsewhere (see above); otherwise ``impl`` unchanged. Same parameters for every impl, so a
+    member's checkpoint is a solo run's."""
+    if impl == "auto":
+        return MEMBERS_CPU_IMPL if jax.default_backend() == "cpu" else MEMBERS_GPU_IMPL
     return impl
 
 

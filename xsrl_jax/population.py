@@ -344,6 +344,9 @@ def run_group(members: list[Member], g, solo_init: Callable, algo_of: Callable[[
     # a resume restores every leaf: its targets are traced, not computed
     pop = g.init(keys) if any(fresh) else template(g.init, keys)
     solo_template = None if all(fresh) else template(solo_init, keys[0])
+    deadlines = [m.rd.deadline for m in members if m.rd.deadline is not None]
+    for m in members:  # one wall-clock budget for the group (max_time_s): its members stop after the same epoch
+        m.rd.deadline = min(deadlines) if deadlines else None
     for k, m in enumerate(members):
         restored = m.open(algo_of(m), solo_template)
         if restored is not None:

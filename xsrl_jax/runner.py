@@ -141,6 +141,9 @@ class RunDir:
                                      rel_tol=es["rel_tol"])
         self.epoch = 0
         self.logger: RunLogger | None = None
+        # max_time_s: the run stops after the epoch that ends past this time (a population's members share one)
+        budget = float(cfg.get("max_time_s", 0) or 0)
+        self.deadline: float | None = clock() + budget if budget > 0 else None
 
     def start(self, carry):
         """A fresh start, or the checkpoint ``resume_step`` restored over ``carry`` (the template). Returns
@@ -180,6 +183,11 @@ class RunDir:
                        loss_history=h)
         runs.write_summary(self.path, summary)
         return summary
+
+
+def clock() -> float:
+    """The wall clock of ``max_time_s`` (seconds)."""
+    return time.monotonic()
 
 
 def epoch_budget(cfg: dict, steps_per_epoch: int) -> tuple[int, int | None]:
@@ -284,6 +292,8 @@ def record_epoch(cfg: dict, algo: Algorithm, rd: RunDir, carry, logs: dict, dt: 
         return "early_stopping"
     if max_steps and step >= max_steps:
         return "max_steps"
+    if rd.deadline is not None and clock() >= rd.deadline:
+        return "max_time"
     return algo.stop_reason()
 
 

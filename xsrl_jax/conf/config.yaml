@@ -14,6 +14,7 @@ run_dir: runs/${env.name}_${algo.name}_s${seed}
 resume: false              # true: continue run_dir's last checkpoint (bit-for-bit), refused if none; auto: continue or start
 max_steps: 0               # step budget (training steps = env steps of all agents); 0: none
 max_epochs: 1000000        # the original: n_epochs=1e6 with early stopping
+max_time_s: 0              # wall-clock budget in seconds from the start (compiles included): stops after the epoch that reaches it; 0: none
 early_stopping:            # spec 3.7
   enabled: true
   window: 40               # lossNextObs_avg = mean of the last 40 epoch means

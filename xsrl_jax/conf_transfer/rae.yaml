@@ -15,6 +15,7 @@ run_dir: runs/${env.name}_${rae_name:${rae.explor}}_s${seed}
 resume: false              # true: continue run_dir's last checkpoint (refused if none); auto: continue or start
 max_steps: 0               # 0: no step budget (early stopping)
 max_epochs: 1000000
+max_time_s: 0              # wall-clock budget (s) from the start, compiles included; 0: none
 # rae.explor=true: RAE-explor (random starts, 250..281-step episodes, half the steps from rae.explor_policy, a
 # transfer run dir of repr=ground_truth for pendulum/cheetah)
 early_stopping:            # as XSRL (spec 3.7)
