@@ -35,6 +35,8 @@ import sys
 import tarfile
 import time
 
+import unit_plan
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 ENVS = ("pendulum", "maze", "cheetah")
@@ -269,6 +271,9 @@ def pack(out: str, report: str, dest: str) -> list[str]:
         if os.path.exists(os.path.join(report, name)):
             shutil.copy(os.path.join(report, name), dest)
             files.append(name)
+    if os.path.exists(os.path.join(out, "rates.json")):
+        shutil.copy(os.path.join(out, "rates.json"), dest)
+        files.append("rates.json")
     for name in ("figure6.json", "figure6.png"):
         p = os.path.join(out, "figure6", name)
         if os.path.exists(p):
@@ -306,7 +311,18 @@ def main(argv=None) -> int:
     p.add_argument("--parallel", type=int, default=1,
                    help="jobs at once (one GPU and many host cores: 3-4 overlap the compiles; outputs go to OUT/logs/)")
     p.add_argument("--pack", default=None, help="copy the small results here (at most 8 files)")
+    p.add_argument("--plan", action="store_true",
+                   help="print each unit's minutes on --card from the measured rates (docs/), run nothing")
+    p.add_argument("--card", default=None, help="the card --plan plans for: h100 or h200 (default: this machine's)")
     args = p.parse_args(argv)
+    if args.plan:
+        card = args.card or unit_plan.card_name()
+        units = [args.unit] if args.unit else [f"{e}/{n}" for e in args.envs for n in UNITS
+                                               if n != "figure6" or e == "maze"]
+        for u in units:
+            unit_plan.print_plan(u, unit_plan.plan(unit_jobs(u, args.seeds, args), card, args.srl_steps,
+                                                   args.sac_steps), card)
+        return 0
     clock = Clock(args.time_limit)
     os.makedirs(args.out, exist_ok=True)
     log: list[dict] = []
@@ -317,6 +333,7 @@ def main(argv=None) -> int:
     run_jobs(jobs, clock, log, args.min_job_s, parallel=args.parallel,
              marks={j[0] for j in jobs if j[0].endswith("figure6")},
              logdir=os.path.join(args.out, "logs") if args.parallel > 1 else None)
+    unit_plan.unit_rates(args.out, jobs, log, unit_plan.card_name())  # rates.json: what --plan reads
     report = os.path.join(args.out, "report")
     if clock.left() > 20:
         subprocess.run([sys.executable, os.path.join(HERE, "table4.py"), "--runs", os.path.join(args.out, "transfer"),

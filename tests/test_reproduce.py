@@ -163,3 +163,28 @@ def test_a_unit_is_one_family_and_every_sac_population_on_it(tmp_path):
     for bad in ("maze/foo", "pendulum/figure6", "moon/xsrl"):
         with pytest.raises(SystemExit, match="valid units: .*'maze/xsrl'"):
             reproduce.unit_jobs(bad, [0], args)
+
+
+def test_plan_reads_a_units_measured_rates_before_the_benchmarks(tmp_path):
+    """``--plan``: a unit's minutes from the rates a unit measured (its rates.json), else from docs/bench; the
+    pretraining's fixed cost plus its member-steps over the population's rate; SAC's seconds per member and env
+    step; a job without any rate says so; the env's SAC budget when none is given."""
+    import unit_plan
+
+    args = _args(tmp_path, quick=False, srl_steps=20480, sac_steps=100000)
+    jobs = reproduce.unit_jobs("maze/xsrl", [0, 1, 2, 3, 4], args)
+    rates = [{"card": "h100", "env": "maze", "job": "xsrl", "members": 5, "member_steps_per_s": 1000.0,
+              "fixed_s": 200.0, "source": "r.json"},
+             {"card": "h100", "env": "maze", "job": "transfer/xsrl", "members": 5, "s_per_member_env_step": 1e-4,
+              "source": "r.json"}]
+    rows = unit_plan.plan(jobs, "h100", 20480, 100000, rates)
+    assert [r["job"] for r in rows] == ["maze/xsrl", "maze/transfer/xsrl"]
+    assert abs(rows[0]["s"] - (200 + 5 * 20480 / 1000)) < 1e-6 and abs(rows[1]["s"] - 5 * 100000 * 1e-4) < 1e-6
+    assert rows[0]["source"] == "r.json (xsrl, M=5)"
+    # RAE without its own rate takes XSRL's; a card with nothing measured has no rate
+    rae = unit_plan.plan(reproduce.unit_jobs("maze/rae", [0, 1, 2, 3, 4], args), "h100", 20480, 0, rates)
+    assert {r["job"]: r["s"] for r in rae}["maze/rae"] == rows[0]["s"]
+    assert "3,000,000" in {r["job"]: r["budget"] for r in rae}["maze/transfer/ground_truth"]  # the maze's own
+    none = unit_plan.plan(jobs, "a100", 20480, 100000, rates)
+    assert none[0]["s"] is None and "no measured rate" in none[0]["source"]
+    assert unit_plan.print_plan("maze/xsrl", rows, "h100") == (rows[0]["s"] + rows[1]["s"]) / 60
