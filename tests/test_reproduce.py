@@ -188,3 +188,30 @@ def test_plan_reads_a_units_measured_rates_before_the_benchmarks(tmp_path):
     none = unit_plan.plan(jobs, "a100", 20480, 100000, rates)
     assert none[0]["s"] is None and "no measured rate" in none[0]["source"]
     assert unit_plan.print_plan("maze/xsrl", rows, "h100") == (rows[0]["s"] + rows[1]["s"]) / 60
+
+
+def test_unit_rates_from_the_run_dirs_a_unit_left(tmp_path):
+    """rates.json after a unit: the pretraining population's member-steps/s (members x the median per-member
+    epoch rate after the first epoch) and its fixed cost (wall time less the steady epochs); SAC's seconds per
+    member and env step; jobs that did not run to the end give none."""
+    import unit_plan
+
+    out = tmp_path / "repro"
+    args = _args(tmp_path, quick=False, srl_steps=0, sac_steps=100000)
+    jobs = reproduce.unit_jobs("maze/xsrl", [0, 1], args)
+    for seed in (0, 1):
+        d = out / "srl" / f"maze_xsrl_s{seed}"
+        d.mkdir(parents=True)
+        with open(d / "metrics.jsonl", "w") as f:
+            for epoch, sps in enumerate((5.0, 100.0, 120.0, 110.0), 1):
+                f.write(json.dumps({"step": 2048 * epoch, "steps_per_s": sps}) + "\n")
+        json.dump({"steps": 4 * 2048, "stopped": "max_time"}, open(d / "summary.json", "w"))
+    log = [{"job": "maze/xsrl", "status": "ran", "wall_s": 300.0},
+           {"job": "maze/transfer/xsrl", "status": "ran", "wall_s": 50.0}]
+    rates = unit_plan.unit_rates(str(out), jobs, log, "h100")
+    assert json.load(open(out / "rates.json")) == rates
+    pre, sac = rates
+    assert pre["members"] == 2 and pre["member_steps_per_s"] == 2 * 110.0 and pre["steps_per_member"] == 8192
+    assert abs(pre["fixed_s"] - (300 - 2 * 8192 / 220)) < 1e-9 and pre["stopped"] == ["max_time"]
+    assert sac["s_per_member_env_step"] == 50.0 / (2 * 100000)
+    assert unit_plan.unit_rates(str(out), jobs, [{"job": "maze/xsrl", "status": "cut", "wall_s": 9.0}], "h100") == []
