@@ -36,6 +36,13 @@ from xsrl_jax.logging import read_metrics
 from xsrl_jax.transfer import LABELS, env_score, normalise_score
 
 ENV_ORDER = ["maze", "pendulum", "cheetah"]
+# the paper's Table 4 (normalised final score, mean +- std over its seeds)
+PAPER = {"maze": {"XSRL": (0.98, 0.02), "RAE-explor": (0.34, 0.04), "RAE": (0.34, 0.06), "random network": (0.27, 0.1),
+                  "ground truth": (0.98, 0.02), "open-loop": (0.04, 0.03)},
+         "pendulum": {"XSRL": (1.0, 0.0), "RAE-explor": (0.99, 0.0), "RAE": (0.93, 0.03), "random network": (0.74, 0.02),
+                      "ground truth": (1.0, 0.0), "open-loop": (0.0, 0.06)},
+         "cheetah": {"XSRL": (0.82, 0.03), "RAE-explor": (0.87, 0.09), "RAE": (0.85, 0.08),
+                     "random network": (0.31, 0.05), "ground truth": (1.0, 0.1), "open-loop": (0.0, 0.0)}}
 ROW_ORDER = ["XSRL", "XSRL-MaxEnt", "XSRL-random", "RAE", "RAE-explor", "random network", "ground truth",
              "position", "open-loop"]
 
@@ -177,10 +184,31 @@ def iqm_ci(groups: dict[str, np.ndarray], reps: int, seed: int = 0) -> dict[str,
     return {k: (float(point[k][0]), float(ci[k][0, 0]), float(ci[k][1, 0])) for k in scores}
 
 
-def table(results: list[dict], reps: int) -> dict:
-    by = defaultdict(list)
+def _pretraining_steps(r: dict) -> int | None:
+    """Training steps of the SRL run a transfer result used (its summary.json), None for no pretraining."""
+    d = (r.get("repr_meta") or {}).get("run_dir")
+    path = os.path.join(d, "summary.json") if d else None
+    if not path or not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f).get("steps")
+
+
+def _span(values) -> str:
+    vals = sorted({v for v in values if v is not None})
+    if not vals:
+        return "-"
+    return f"{vals[0]:,}" if len(vals) == 1 else f"{vals[0]:,}-{vals[-1]:,}"
+
+
+def table(results: list[dict], reps: int, card: str | None = None, commit: str | None = None) -> dict:
+    """Per (env, representation): n, mean, std, IQM with its 95 % CI, the budgets (pretraining steps of the SRL runs
+    used, SAC env steps), the card and commit (``card``/``commit``, else what the results record), the paper's value
+    and whether the CI excludes it."""
+    by, runs = defaultdict(list), defaultdict(list)
     for r in results:
         by[(r["env"], r["label"])].append(r["final_score_normalised"])
+        runs[(r["env"], r["label"])].append(r)
     envs = [e for e in ENV_ORDER if any(k[0] == e for k in by)] + sorted({k[0] for k in by} - set(ENV_ORDER))
     rows = [lab for lab in ROW_ORDER if any(k[1] == lab for k in by)] + sorted({k[1] for k in by} - set(ROW_ORDER))
     cells: dict = {}
@@ -188,15 +216,45 @@ def table(results: list[dict], reps: int) -> dict:
         groups = {lab: np.array(by[(env, lab)]) for lab in rows if (env, lab) in by}
         iqms = iqm_ci(groups, reps) if groups else {}
         for lab, v in groups.items():
-            cells[f"{env}/{lab}"] = {"n": int(v.size), "mean": float(v.mean()), "std": float(v.std()),
-                                     "iqm": iqms[lab][0], "iqm_ci": [iqms[lab][1], iqms[lab][2]],
-                                     "values": v.tolist()}
+            rs = runs[(env, lab)]
+            paper = PAPER.get(env, {}).get(lab)
+            lo, hi = iqms[lab][1], iqms[lab][2]
+            cells[f"{env}/{lab}"] = {
+                "n": int(v.size), "mean": float(v.mean()), "std": float(v.std()), "iqm": iqms[lab][0],
+                "iqm_ci": [lo, hi], "values": v.tolist(), "seeds": sorted(r.get("seed") for r in rs),
+                "pretraining_steps": _span(_pretraining_steps(r) for r in rs),
+                "sac_env_steps": _span(r.get("env_steps") for r in rs),
+                "card": card or _span(r.get("card") for r in rs), "commit": commit or _span(r.get("commit") for r in rs),
+                "paper": list(paper) if paper else None,
+                "excludes_paper": bool(paper and not lo - 1e-9 <= paper[0] <= hi + 1e-9)}
     return {"envs": envs, "rows": rows, "cells": cells}
+
+
+def cell_tables(tab: dict) -> list[str]:
+    """Per env, one row per representation: our IQM [95 % CI] (marked when the CI excludes the paper's mean), mean
+    +- std over n seeds, the paper's value, the budgets, card and commit of the cell."""
+    lines = []
+    for env in tab["envs"]:
+        lines += [f"### {env}", "", "| representation | IQM [95% CI] | mean ± std | seeds | paper | pretraining steps "
+                  "| SAC env steps | card | commit |", "|---|---|---|---|---|---|---|---|---|"]
+        for lab in tab["rows"]:
+            c = tab["cells"].get(f"{env}/{lab}")
+            if not c:
+                continue
+            mark = " ✗" if c["excludes_paper"] else ""
+            paper = f"{c['paper'][0]:g} ± {c['paper'][1]:g}" if c["paper"] else "-"
+            lines.append(f"| {lab} | {c['iqm']:.3f} [{c['iqm_ci'][0]:.3f}, {c['iqm_ci'][1]:.3f}]{mark} | "
+                         f"{c['mean']:.3f} ± {c['std']:.3f} | {c['n']} | {paper} | {c['pretraining_steps']} | "
+                         f"{c['sac_env_steps']} | {c['card']} | {c['commit']} |")
+        lines.append("")
+    lines.append("✗: the 95 % CI of our IQM excludes the paper's mean.")
+    return lines
 
 
 def markdown(tab: dict, srl: list[dict]) -> str:
     envs, rows, cells = tab["envs"], tab["rows"], tab["cells"]
     lines = ["## Table 4: normalised final score (100 deterministic episodes; (score - lo) / (hi - lo), spec 6.7)", ""]
+    lines += cell_tables(tab) + ["", "All envs side by side:", ""]
     lines.append("| representation | " + " | ".join(f"{e} mean ± std (n)" for e in envs) + " | "
                  + " | ".join(f"{e} IQM [95% CI]" for e in envs) + " |")
     lines.append("|" + "---|" * (1 + 2 * len(envs)))
@@ -295,6 +353,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--srl", nargs="*", default=[], help="directories searched for XSRL / RAE runs (Figure 4)")
     ap.add_argument("--out", default="runs/table4")
     ap.add_argument("--reps", type=int, default=2000, help="bootstrap replications for the IQM CIs")
+    ap.add_argument("--card", default=None, help="the card the runs ran on, stated in every cell (e.g. H100)")
+    ap.add_argument("--commit", default=None, help="the commit the runs ran at, stated in every cell")
     ap.add_argument("--compute-probes", action="store_true",
                     help="compute the probes of SRL runs that have neither probes.json nor per-epoch probes")
     args = ap.parse_args(argv)
@@ -302,7 +362,7 @@ def main(argv: list[str] | None = None) -> dict:
     if not results:
         raise SystemExit(f"no transfer result.json under {args.runs}")
     srl = find_srl_runs(args.srl, results)
-    tab = table(results, args.reps)
+    tab = table(results, args.reps, args.card, args.commit)
     os.makedirs(args.out, exist_ok=True)
     pv = probes_vs_scores(results, args.compute_probes)
     text = markdown(tab, srl)

@@ -251,6 +251,11 @@ def test_end_to_end_xsrl_transfer_table4(xsrl_run, tmp_path):
     cell = rep["table"]["cells"]["pendulum/XSRL"]
     assert cell["n"] == 1 and np.isclose(cell["mean"], res["final_score_normalised"])
     assert np.isclose(cell["iqm"], cell["mean"]) and cell["iqm_ci"][0] <= cell["iqm"] <= cell["iqm_ci"][1]
+    # each cell states its seeds and budgets, and the paper's value beside ours (marked when our CI excludes it)
+    steps = json.load(open(os.path.join(xsrl_run, "summary.json")))["steps"]
+    assert cell["seeds"] == [0] and cell["pretraining_steps"] == f"{steps:,}" and cell["paper"] == [1.0, 0.0]
+    assert cell["sac_env_steps"] == f"{res['env_steps']:,}" and cell["excludes_paper"] == (cell["iqm_ci"][1] < 1.0)
+    assert "| XSRL | " in p.stdout and "| 1 ± 0 |" in p.stdout
     assert sorted(r["dir"] for r in rep["srl"]) == sorted([str(srl / "pendulum_xsrl_s0"), os.path.abspath(xsrl_run)])
     assert all(r["label"] == "XSRL" and np.isfinite(r["final"]) for r in rep["srl"])
     assert rep["srl"][0]["final"] == rep["srl"][1]["final"]  # the same run twice
