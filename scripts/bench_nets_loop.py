@@ -14,7 +14,7 @@ import time
 
 import jax
 
-from xsrl_jax import xsrl
+from xsrl_jax.algos import xsrl
 
 K, ROUNDS = 8, 4  # steps per timed call, interleaved rounds
 

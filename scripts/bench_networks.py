@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from xsrl_jax import networks as N
-from xsrl_jax import xsrl
+from xsrl_jax import nets as N
+from xsrl_jax.algos import xsrl
 
 from benchutil import timed, write_json
 

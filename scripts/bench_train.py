@@ -11,7 +11,7 @@ Rates (after compilation; median of ``--repeats`` timed calls of a jitted ``lax.
 The timed window starts at step 0, so it contains steps/64 samplings (and, with --steps 512, one policy update).
 
 Populations (``--members 1 4 16 32``): the same ``--steps`` training steps of M independent members (seeds) as one
-jitted ``jax.vmap`` of the training scan (``xsrl_jax.population.vmap_epoch``, frozen members selected back), per
+jitted ``jax.vmap`` of the training scan (``xsrl_jax.populations.xsrl.vmap_epoch``, frozen members selected back), per
 member and for the whole population (steps/s of one member, M times that for the population), next to the solo
 rate; ``--freeze cond`` times a ``lax.cond`` per member instead of the select (under vmap both lower to a select).
 
@@ -33,7 +33,9 @@ import benchutil
 from benchutil import timed
 import jax.numpy as jnp
 
-from xsrl_jax import networks, population, xsrl
+from xsrl_jax import nets as networks
+from xsrl_jax.populations import xsrl as population
+from xsrl_jax.algos import xsrl
 
 PRECISIONS = ["default", "float32", "tensorfloat32", "bfloat16"]
 

@@ -1,4 +1,4 @@
-"""SAC populations (xsrl_jax.sac_population) against solo Brax SAC (xsrl_jax.sac.train_sac), and their cost.
+"""SAC populations (xsrl_jax.sac_population) against solo Brax SAC (xsrl_jax.transfer.sac.train_sac), and their cost.
 
     python scripts/check_sac_population.py band --solo 0 1 2 3 4 --members 0 1 2 3 4 5 6 7 8 9 --json out.json
     python scripts/check_sac_population.py bench --members 1 4 10 --json bench.json
@@ -24,9 +24,11 @@ import time
 import jax
 import numpy as np
 
-from xsrl_jax import compile_cache, representations, sac
-from xsrl_jax import sac_population as sp
-from xsrl_jax.representations import ReprEnv
+from xsrl_jax.training import compile_cache
+from xsrl_jax.transfer import representations
+from xsrl_jax.transfer import sac
+from xsrl_jax.populations import sac as sp
+from xsrl_jax.transfer.representations import ReprEnv
 
 
 def pendulum(horizon: int) -> ReprEnv:

@@ -7,7 +7,7 @@ Trains every (env, method, seed) at a small scale (``--num-envs`` agents, ``--ep
 XSRL runs of an env as one ``xsrl_jax.population`` program), or reuses the finished runs under ``--runs``
 (``--train-only``: train and stop, so that several processes can share the runs; ``--reuse-only``: train nothing,
 plot the epochs the runs there have probed). The trainers log the probes of their representation every epoch
-(``probe/r2`` in ``metrics.jsonl``, see ``xsrl_jax.probes``). Plots, per env, the held-out ridge R^2 of the
+(``probe/r2`` in ``metrics.jsonl``, see ``xsrl_jax.eval.probes``). Plots, per env, the held-out ridge R^2 of the
 representation on the env's probe set (top; the maze: the mean R^2 of the position x, y, see ``SHOWN``) and the
 test-set prediction error (bottom: XSRL's next-frame error, RAE's reconstruction error, per-image SSE / n_stack)
 against training steps: each seed (thin), the mean over seeds and its 95 % confidence band (Student t over seeds),
@@ -58,9 +58,9 @@ def run_config(method: str, env: str, seed: int, args, run_dir: str) -> dict:
               f"num_envs={args.num_envs}", f"max_epochs={args.epochs}", "early_stopping.enabled=false",
               "progress=false", "tensorboard=false", "recon_every=0", "eval_every=1", "probe_every=1"]
     if method == "rae":
-        from xsrl_jax import rae
+        from xsrl_jax.cli import resolvers
 
-        rae.register_resolvers()
+        resolvers.register_rae()
         return _compose("xsrl_jax.conf_transfer", "rae", common + [f"rae.epoch_steps={args.epoch_steps}"])
     return _compose("xsrl_jax.conf", "config", common + [
         f"algo={method}", f"algo.epoch_steps={args.epoch_steps}", f"algo.min_pi_update={args.epoch_steps // 2}",
@@ -69,7 +69,7 @@ def run_config(method: str, env: str, seed: int, args, run_dir: str) -> dict:
 
 def finished(cfg: dict) -> bool:
     """A run with summary.json or ``max_epochs`` probed epochs (reused)."""
-    from xsrl_jax.logging import read_metrics
+    from xsrl_jax.training.runlog import read_metrics
 
     return os.path.exists(os.path.join(cfg["run_dir"], "summary.json")) or (
         os.path.exists(os.path.join(cfg["run_dir"], "metrics.jsonl"))
@@ -87,7 +87,9 @@ def train_all(jobs: list[tuple[str, dict]], as_population: bool = False) -> dict
     ``as_population`` the XSRL ones (both methods, every seed) as one population (``xsrl_jax.population``, one
     program per structure; on a CPU it is not faster per run than solo runs). Returns the wall time in seconds of
     each part trained (none: all reused)."""
-    from xsrl_jax import population, rae, train
+    from xsrl_jax.training import train_rae
+    from xsrl_jax.populations import xsrl as population
+    from xsrl_jax.training import train_xsrl as train
 
     todo = [(m, c) for m, c in jobs if not finished(c)]
     wall = {}
@@ -99,18 +101,22 @@ def train_all(jobs: list[tuple[str, dict]], as_population: bool = False) -> dict
         todo = [(m, c) for m, c in todo if m == "rae"]
     for m, c in todo:
         t0 = time.perf_counter()
-        (rae.run if m == "rae" else train.run)(c)
+        (train_rae.run if m == "rae" else train.run)(c)
         wall[os.path.basename(c["run_dir"])] = time.perf_counter() - t0
     return wall
 
 
 def references(env: str, args, seeds: list[int], num_envs: int) -> dict:
     """The probe R^2 (:func:`shown_r2`) of a random network (one per seed), of XSRL's untrained phi (one per seed)
-    and of time alone (``xsrl_jax.probes.clock_features``, one per seed); under ``<name> probe`` all the probe
+    and of time alone (``xsrl_jax.eval.probes.clock_features``, one per seed); under ``<name> probe`` all the probe
     scalars of the first two."""
     import jax
 
-    from xsrl_jax import evaluate, probes, runs, train, xsrl
+    from xsrl_jax.cli import evaluate
+    from xsrl_jax.eval import probes
+    from xsrl_jax.training import runs
+    from xsrl_jax.training import train_xsrl as train
+    from xsrl_jax.algos import xsrl
 
     cfg = run_config("xsrl", env, 0, args, "/nonexistent")
     xcfg = runs.algo_config(cfg["algo"], num_envs)
@@ -224,8 +230,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--reuse-only", action="store_true",
                     help="train nothing: plot the runs there are, finished or not (their probed epochs)")
     args = ap.parse_args(argv)
-    from xsrl_jax import compile_cache
-    from xsrl_jax.logging import read_metrics
+    from xsrl_jax.training import compile_cache
+    from xsrl_jax.training.runlog import read_metrics
 
     compile_cache.enable(os.environ.get("JAX_COMPILATION_CACHE_DIR", "~/.cache/xsrl_jax/jax"))
     report = {"envs": args.envs, "num_envs": args.num_envs, "epoch_steps": args.epoch_steps, "epochs": args.epochs,

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
-from xsrl_jax import xsrl
+from xsrl_jax.algos import xsrl
 
 from benchutil import write_json
 

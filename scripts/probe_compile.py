@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 import envs_mjx
 from benchutil import first_call, write_json
-from xsrl_jax import xsrl
+from xsrl_jax.algos import xsrl
 
 
 def probe(name: str, batch: int, parts: list[str], out: list[dict], write) -> None:

@@ -11,7 +11,7 @@
   both per-image SSE / n_stack) over training, and its final value per method. SRL runs are the directories under
   ``--srl`` holding ``config.json`` and ``summary.json``, plus the runs the transfer results name.
 - Probes and transfer: for every transfer run of a pretrained representation (XSRL, RAE), the probes of the
-  checkpoint it used (``xsrl_jax.probes``: held-out ridge R^2, GTC, KNN-MSE on the env's test set) next to its SAC
+  checkpoint it used (``xsrl_jax.eval.probes``: held-out ridge R^2, GTC, KNN-MSE on the env's test set) next to its SAC
   score, and per env the Spearman rank correlation between the probe R^2 and the score (does the probe predict the
   transfer?). The probes come from the run's ``probes.json`` (``python -m xsrl_jax.evaluate``) for that epoch, else
   from the trainer's per-epoch probe in its ``metrics.jsonl``, else (``--compute-probes``) are computed.
@@ -32,8 +32,8 @@ from collections import defaultdict
 import numpy as np
 
 import envs_mjx
-from xsrl_jax.logging import read_metrics
-from xsrl_jax.transfer import LABELS, env_score, normalise_score
+from xsrl_jax.training.runlog import read_metrics
+from xsrl_jax.transfer.run import LABELS, env_score, normalise_score
 
 ENV_ORDER = ["maze", "pendulum", "cheetah"]
 ROW_ORDER = ["XSRL", "XSRL-MaxEnt", "XSRL-random", "RAE", "RAE-explor", "random network", "ground truth",
@@ -111,7 +111,7 @@ def run_probe(run_dir: str, epoch: int | None, compute: bool = False) -> dict | 
         return {"r2": m["probe/r2"], "gtc": m.get("probe/gtc"), "knn_mse": m.get("probe/knn_mse"),
                 "epoch": m["step"] // epoch_steps if epoch_steps else epoch, "source": "metrics.jsonl"}
     if compute:
-        from xsrl_jax import evaluate
+        from xsrl_jax.cli import evaluate
 
         out = evaluate.evaluate_run(run_dir, epoch)
         first = next(iter(out["probes"].values()))
@@ -149,7 +149,7 @@ def probes_markdown(pv: dict) -> str:
         return ""
     fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     lines = ["## Probes of the pretrained representations and their SAC score", "",
-             "ridge R^2 held out, GTC, KNN-MSE (k = 5) on the env's test set (`xsrl_jax.probes`); score normalised "
+             "ridge R^2 held out, GTC, KNN-MSE (k = 5) on the env's test set (`xsrl_jax.eval.probes`); score normalised "
              "as Table 4", "", "| env | representation | SRL run (epoch) | probe R^2 | GTC | KNN-MSE | transfer seed "
              "| normalised score |", "|---|---|---|---|---|---|---|---|"]
     for x in sorted(pv["rows"], key=lambda x: (_order(ENV_ORDER, x["env"]), _order(ROW_ORDER, x["label"]),

@@ -138,10 +138,11 @@ def xsrl_config(run_dir, overrides: list) -> dict:
 
 def rae_config(run_dir, overrides: list) -> dict:
     """The RAE CLI's resolved config (``python -m xsrl_jax.rae``) for ``run_dir`` and ``overrides``."""
-    from xsrl_jax import config, rae
+    from xsrl_jax import config
+    from xsrl_jax.cli import resolvers
 
     config.register()
-    rae.register_resolvers()
+    resolvers.register_rae()
     return hydra_config(run_dir, overrides, "xsrl_jax.conf_transfer", "rae")
 
 
@@ -152,8 +153,11 @@ def run_leaves(run_dir, epoch: int) -> list:
     import jax
     import numpy as np
 
-    from xsrl_jax import host, runs, train, xsrl
-    from xsrl_jax.checkpoint import Checkpointer
+    from xsrl_jax.training import host
+    from xsrl_jax.training import runs
+    from xsrl_jax.training import train_xsrl as train
+    from xsrl_jax.algos import xsrl
+    from xsrl_jax.training.checkpoint import Checkpointer
 
     cfg = json.load(open(os.path.join(run_dir, "config.json")))
     xcfg = runs.algo_config(cfg["algo"], cfg["num_envs"])
@@ -222,7 +226,7 @@ def lowered():
 def wait_for_checkpoint(proc, run_dir, timeout: float = 900, poll: float = 0.2) -> None:
     """Waits until the run in ``run_dir`` (a ``subprocess.Popen`` of a trainer CLI) has written its first checkpoint,
     or has exited, or ``timeout`` seconds passed."""
-    from xsrl_jax.checkpoint import Checkpointer
+    from xsrl_jax.training.checkpoint import Checkpointer
 
     ck = os.path.join(str(run_dir), "checkpoints")
     deadline = time.time() + timeout

@@ -1,4 +1,4 @@
-"""xsrl_jax.checkpoint: real Orbax checkpoints on CPU (no mocks)."""
+"""xsrl_jax.training.checkpoint: real Orbax checkpoints on CPU (no mocks)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import numpy as np
 import optax
 import pytest
 
-from xsrl_jax.checkpoint import Checkpointer, CheckpointError
+from xsrl_jax.training.checkpoint import Checkpointer, CheckpointError
 
 
 class MLP(nn.Module):
@@ -372,7 +372,7 @@ def test_partial_and_temporary_dirs_ignored(tmp_path):
 _KILL_CHILD = textwrap.dedent(
     """
     import sys, jax.numpy as jnp
-    from xsrl_jax.checkpoint import Checkpointer
+    from xsrl_jax.training.checkpoint import Checkpointer
     ck = Checkpointer(sys.argv[1], max_to_keep=2)
     step = 0
     while True:

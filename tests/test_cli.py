@@ -16,7 +16,7 @@ import sys
 import time
 
 from conftest import RAE_SMALL
-from xsrl_jax.checkpoint import Checkpointer
+from xsrl_jax.training.checkpoint import Checkpointer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session
@@ -42,7 +42,7 @@ for program, argv in json.loads(sys.argv[1]):
     sys.argv = argv
     try:
         with contextlib.redirect_stderr(err):
-            importlib.import_module("xsrl_jax." + program).main()
+            importlib.import_module("xsrl_jax.cli." + program).main()
     except SystemExit as e:
         code = e.code
     out.append([code, err.getvalue()])

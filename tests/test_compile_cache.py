@@ -1,4 +1,4 @@
-"""The CLIs' persistent compilation cache (xsrl_jax/compile_cache.py, config key ``compile_cache``)."""
+"""The CLIs' persistent compilation cache (xsrl_jax/training/compile_cache.py, config key ``compile_cache``)."""
 
 import os
 import subprocess
@@ -7,7 +7,7 @@ import textwrap
 
 import pytest
 
-from xsrl_jax import compile_cache
+from xsrl_jax.training import compile_cache
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -35,10 +35,10 @@ def test_every_cli_has_the_key(config_module, name, monkeypatch):
     from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf
 
-    from xsrl_jax import rae, transfer
+    from xsrl_jax.cli import resolvers
 
-    rae.register_resolvers()
-    transfer.register_resolvers()
+    resolvers.register_rae()
+    resolvers.register_transfer()
     for env, want in ((None, os.path.expanduser(compile_cache.DEFAULT_DIR)), ("/tmp/somewhere", "/tmp/somewhere")):
         if env is None:
             monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
@@ -54,7 +54,7 @@ def test_a_second_process_loads_instead_of_compiling(tmp_path):
     code = textwrap.dedent(f"""
         import jax, jax.numpy as jnp
         from jax._src import monitoring
-        from xsrl_jax import compile_cache
+        from xsrl_jax.training import compile_cache
         hits = []
         monitoring.register_event_listener(lambda e, **kw: hits.append(e) if e.endswith("cache_hits") else None)
         compile_cache.enable({str(tmp_path / "cc")!r}, min_compile_time_s=0)

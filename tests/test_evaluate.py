@@ -1,4 +1,4 @@
-"""Test datasets on disk (xsrl_jax/testsets.py): runs started together share one file, made once (CPU)."""
+"""Test datasets on disk (xsrl_jax/eval/testsets.py): runs started together share one file, made once (CPU)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from xsrl_jax import testsets
+from xsrl_jax.eval import testsets
 
 
 def test_runs_started_together_make_the_test_set_once(tmp_path, monkeypatch):
@@ -51,7 +51,7 @@ def test_xsrl_states_follow_phi_as_training_runs_it():
     import jax
     import jax.numpy as jnp
 
-    from xsrl_jax import xsrl
+    from xsrl_jax.algos import xsrl
 
     cfg = xsrl.XSRLConfig(num_envs=2, pi_batch_size=8, min_pi_update=32, epoch_steps=64)
     spec = xsrl.Spec(n_stack=3, action_dim=1)

@@ -1,4 +1,4 @@
-"""XSRL on the PyBullet maze through the host path (xsrl_jax/host.py, env=maze_bullet)."""
+"""XSRL on the PyBullet maze through the host path (xsrl_jax/training/host.py, env=maze_bullet)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 
 from conftest import run_leaves, xsrl_config
-from xsrl_jax import evaluate, host, runs, train
+from xsrl_jax.cli import evaluate
+from xsrl_jax.training import host
+from xsrl_jax.training import runs
+from xsrl_jax.training import train_xsrl as train
 
 # 2 agents (one per policy), 32-step epochs, policy updates every 32 steps
 TINY = ["num_envs=2", "algo.pi_batch_size=8", "algo.min_pi_update=32", "algo.epoch_steps=32", "video_every=0",

@@ -1,4 +1,4 @@
-"""xsrl_jax.logging: real tensorboardX event files, real PNG/GIF files (no mocks)."""
+"""xsrl_jax.training.runlog: real tensorboardX event files, real PNG/GIF files (no mocks)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from xsrl_jax.logging import Progress, RunLogger, _summary_writer_class, read_metrics
+from xsrl_jax.training.runlog import Progress, RunLogger, _summary_writer_class, read_metrics
 
 _summary_writer_class()  # tensorboardX imported as the project imports it: without PyTorch (tests/conftest.py)
 
@@ -197,7 +197,7 @@ def test_tensorboard_writer_imports_no_pytorch(tmp_path):
     import sys
 
     code = ("import sys, numpy as np\n"
-            "from xsrl_jax.logging import RunLogger\n"
+            "from xsrl_jax.training.runlog import RunLogger\n"
             f"with RunLogger({str(tmp_path / 'run')!r}) as lg:\n"
             "    lg.scalars(1, {'loss': 1.0}); lg.image(1, 'recon', np.full((8, 8, 3), 7, np.uint8))\n"
             "    lg.video(1, 'policy', np.zeros((4, 8, 8, 3), np.uint8)); lg.text('note', 'x', 1)\n"

@@ -14,7 +14,8 @@ import pytest
 
 import envs_mjx
 from envs_mjx import maze as mz
-from xsrl_jax import evaluate, xsrl
+from xsrl_jax.cli import evaluate
+from xsrl_jax.algos import xsrl
 
 REFERENCE = Path(__file__).resolve().parent / "data" / "reference"
 HEADINGS = {"east": 0.0, "north": math.pi / 2, "south": -math.pi / 2, "west": math.pi}
@@ -199,7 +200,7 @@ def test_expert_testset_goes_through_the_u_without_bumps():
 
 
 def test_training_records_the_end_of_maze_crossing(tmp_path):
-    from xsrl_jax import train
+    from xsrl_jax.training import train_xsrl as train
 
     cfg = {"seed": 0, "num_envs": 2, "run_dir": str(tmp_path / "run"), "resume": False, "max_steps": 0,
            "max_epochs": 1, "early_stopping": {"enabled": False, "window": 40, "patience": 40, "min_epochs": 80,

@@ -1,4 +1,4 @@
-"""xsrl_jax.networks: shapes and parameter counts of spec 3.2, PyTorch semantics of every layer (numpy references),
+"""xsrl_jax.nets: shapes and parameter counts of spec 3.2, PyTorch semantics of every layer (numpy references),
 "fast" == "lax" (values and gradients), PyTorch-default initialisation, tanh-Gaussian sampling (spec 3.3)."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from jax import lax
 
-from xsrl_jax import networks as N
-from xsrl_jax import xsrl
+from xsrl_jax import nets as N
+from xsrl_jax.algos import xsrl
 
 DN = ("NHWC", "HWIO", "NHWC")
 

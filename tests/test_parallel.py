@@ -1,4 +1,4 @@
-"""Data-parallel XSRL (xsrl_jax/parallel.py): 4 CPU devices give the parameters of 1 device, up to float
+"""Data-parallel XSRL (xsrl_jax/training/parallel.py): 4 CPU devices give the parameters of 1 device, up to float
 reassociation (a drift of a few % of what training moved them). Runs in a subprocess, since the device count is fixed
 when JAX starts."""
 
@@ -13,7 +13,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPT = r"""
 import jax, jax.numpy as jnp, numpy as np
 import envs_mjx
-from xsrl_jax import parallel, xsrl
+from xsrl_jax.training import parallel
+from xsrl_jax.algos import xsrl
 assert len(jax.devices()) == 4, jax.devices()
 B = 4
 venv = envs_mjx.make("maze", num_envs=B, check_actions=False, srl_horizon=6, srl_stagger=3)

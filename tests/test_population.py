@@ -13,9 +13,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from conftest import RAE_SMALL, XSRL_SMALL, rae_config, xsrl_config
-from xsrl_jax import evaluate, population, population_rae, rae, representations, runner, runs, train
-from xsrl_jax.checkpoint import Checkpointer
-from xsrl_jax.logging import read_metrics
+from xsrl_jax.algos import rae
+from xsrl_jax.training import train_rae
+from xsrl_jax.cli import evaluate
+from xsrl_jax.cli import train as train_cli
+from xsrl_jax.populations import xsrl as population
+from xsrl_jax.populations import rae as population_rae
+from xsrl_jax.transfer import representations
+from xsrl_jax.training import runner
+from xsrl_jax.training import runs
+from xsrl_jax.training import train_xsrl as train
+from xsrl_jax.training.checkpoint import Checkpointer
+from xsrl_jax.training.runlog import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py
@@ -28,7 +37,7 @@ XCFG = runs.algo_config(_SMALL["algo"], _SMALL["num_envs"])
 # networks within 2e-7 (relative norm of a leaf's difference; float32's epsilon is 1.2e-7). The bounds leave a
 # margin of ~50x for other CPUs and XLA versions; a wrong key, a missed update or another member's data differs by
 # orders of magnitude more. Against the solo run of another formulation (impl=auto on CPU: XLA's convolution for
-# some layers, xsrl_jax.networks.AUTO_CPU) the losses still agree to 1.1e-7 after that epoch but the networks only
+# some layers, xsrl_jax.nets.AUTO_CPU) the losses still agree to 1.1e-7 after that epoch but the networks only
 # to 1.1e-3 (alpha's conv5 kernel): the decoder's gradient differs by ~1.7e-6 between formulations, and Adam's
 # normalised first steps turn rounding-level gradients of either sign into full-size steps.
 LOSS_RTOL, PARAM_RTOL = 1e-5, 1e-5
@@ -157,7 +166,7 @@ def test_train_cli_population_writes_run_dirs_that_evaluate_and_transfer_read(tm
     assert not root.exists()  # a refused command writes nothing
     monkeypatch.setattr(sys, "argv", ["xsrl_jax.train", *args, "seeds=[0,1]", "algos=[xsrl]", "max_epochs=1",
                                       f"run_dir={root}"])
-    train.main()  # no SystemExit: success
+    train_cli.main()  # no SystemExit: success
     out = capsys.readouterr().out
     printed = json.loads(out[out.rfind("\n[") + 1:])  # the summaries, printed last
     for seed, s in zip((0, 1), printed):
@@ -247,7 +256,7 @@ def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp
     # 3 epochs (24 Adam steps) the test-set reconstruction error stays within the same bound
     out = population_rae.run(cfgs)
     assert [s["epochs"] for s in out] == [epochs, epochs] and all(s["stopped"] == "max_epochs" for s in out)
-    ref = rae.run(rae_config(tmp_path / "solo", RAE_SMALL + ["seed=0", f"max_epochs={epochs}"]))
+    ref = train_rae.run(rae_config(tmp_path / "solo", RAE_SMALL + ["seed=0", f"max_epochs={epochs}"]))
     assert _files(tmp_path / "pop" / "s0") == _files(tmp_path / "solo")
     assert json.load(open(tmp_path / "pop" / "s0" / "config.json")) == {
         **json.load(open(tmp_path / "solo" / "config.json")), "run_dir": str(tmp_path / "pop" / "s0")}
@@ -259,5 +268,5 @@ def test_rae_member_k_is_the_solo_rae_run_of_its_seed_and_writes_its_run_dir(tmp
     np.testing.assert_allclose(out[0]["test_reconstruction_error"], ref["test_reconstruction_error"], rtol=LOSS_RTOL)
     assert not np.allclose(out[1]["loss_history"], ref["loss_history"], rtol=LOSS_RTOL)  # seed 1 is another run
     # the transfer CLI's representation of a member: its encoder from the member's last checkpoint
-    loaded = rae.load_encoder(str(tmp_path / "pop" / "s1"), representations.make_task_env("pendulum"))
+    loaded = train_rae.load_encoder(str(tmp_path / "pop" / "s1"), representations.make_task_env("pendulum"))
     assert loaded["epoch"] == epochs and loaded["explor"] is False

@@ -1,4 +1,4 @@
-"""The probes (xsrl_jax/probes.py) on representations whose answer is known (numpy, CPU)."""
+"""The probes (xsrl_jax/eval/probes.py) on representations whose answer is known (numpy, CPU)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 import envs_mjx
-from xsrl_jax import probes, runs
+from xsrl_jax.eval import probes
+from xsrl_jax.training import runs
 
 
 def _trajectory(n: int = 200, seed: int = 0) -> np.ndarray:
@@ -177,8 +178,8 @@ def learned(quick_run, tmp_path_factory):
 def test_evaluate_prints_and_writes_the_probes_of_a_run(learned):
     """``evaluate`` on the learned run: probes.json with the run's state, the untrained phi and the references; the
     ground truth is the ceiling; the state's row is the trainer's last per-epoch probe."""
-    from xsrl_jax import evaluate
-    from xsrl_jax.logging import read_metrics
+    from xsrl_jax.cli import evaluate
+    from xsrl_jax.training.runlog import read_metrics
 
     run_dir, cfg = learned
     out = evaluate.evaluate_run(run_dir)
@@ -210,8 +211,10 @@ def test_xsrl_state_learns_what_its_untrained_phi_does_not_know(learned):
     0's trained state is 0.05 below that of key 0 after 4 epochs. The random network's code sees the current stacked
     frames, which show the pole; XSRL's state after 1,024 steps has learnt the background (next-frame error
     131 -> 103) and only a little more of the state than its initial phi."""
-    from xsrl_jax import evaluate, train, xsrl
-    from xsrl_jax.logging import read_metrics
+    from xsrl_jax.cli import evaluate
+    from xsrl_jax.training import train_xsrl as train
+    from xsrl_jax.algos import xsrl
+    from xsrl_jax.training.runlog import read_metrics
 
     run_dir, cfg = learned
     curve = [m["probe/r2"] for m in read_metrics(run_dir) if "probe/r2" in m]
@@ -235,7 +238,7 @@ def test_the_maze_probe_set_cannot_tell_position_from_time():
     1..4) and above a random network on the frames (0.52, 0.45, 0.66). On the pendulum's probe set (6 rollouts from
     random starts, split by rollout) the same clock knows nothing. A maze position test needs rollouts from several
     starts (held out by rollout)."""
-    from xsrl_jax import evaluate
+    from xsrl_jax.cli import evaluate
 
     maze = evaluate.load_or_make_probeset("maze", TESTSETS)
     assert maze["measures"].shape[0] == 1  # one trajectory: the probe splits it into blocks

@@ -16,8 +16,13 @@ import numpy as np
 import optax
 import pytest
 
-from xsrl_jax import rae, representations, sac, transfer, xsrl
-from xsrl_jax.logging import read_metrics
+from xsrl_jax.algos import rae
+from xsrl_jax.training import train_rae
+from xsrl_jax.transfer import representations
+from xsrl_jax.transfer import sac
+from xsrl_jax.transfer import run as transfer
+from xsrl_jax.algos import xsrl
+from xsrl_jax.training.runlog import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -116,7 +121,7 @@ def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
                for d in (run_dir, cut)]
     assert len(untimed[0]) == 2 and untimed[0] == untimed[1]
     env = representations.make_task_env("pendulum")
-    a, b = rae.load_encoder(str(run_dir), env), rae.load_encoder(str(cut), env)
+    a, b = train_rae.load_encoder(str(run_dir), env), train_rae.load_encoder(str(cut), env)
     assert a["epoch"] == b["epoch"] == 2
     for x, y in zip(jax.tree.leaves(a["params"]), jax.tree.leaves(b["params"])):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

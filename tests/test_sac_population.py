@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 
 from conftest import lowered_functions
-from xsrl_jax import representations, sac
-from xsrl_jax import sac_population as sp
-from xsrl_jax.cli_config import ConfigError
-from xsrl_jax.representations import ReprEnv, ReprError
+from xsrl_jax.transfer import representations
+from xsrl_jax.transfer import sac
+from xsrl_jax.populations import sac as sp
+from xsrl_jax.cli import sac_population as sp_cli
+from xsrl_jax.errors import ConfigError
+from xsrl_jax.transfer.representations import ReprEnv, ReprError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SEEDS = [5, 3]
@@ -78,7 +80,7 @@ def test_members_follow_brax_train_sac(runs):
     steps = SHORT["num_timesteps"]
     # the same evaluation points (env steps) as Brax's loop
     assert [st for st, _ in runs["curve"]] == [st for st, _ in solo["curve"]] == [0, steps]
-    # Brax's two evaluations ran one program (xsrl_jax.brax_compat; without it the second traced and compiled again)
+    # Brax's two evaluations ran one program (xsrl_jax.transfer.brax_compat; without it the second traced and compiled again)
     assert solo["lowered"].count("generate_eval_unroll") == 1, solo["lowered"]
     mine = sp.member(params, k)
     dist = rel_dist(mine, solo["params"])
@@ -127,7 +129,7 @@ def test_population_cli_writes_solo_run_dirs(runs, tmp_path):
     """``python -m xsrl_jax.sac_population ... seeds=[5,3]``: one run directory per member, with what a solo
     transfer run writes (config, metrics, policy, result.json), read by load_policy and scripts/table4.py."""
     out = tmp_path / "pop"
-    sp.main(["env=pendulum", "repr=ground_truth", f"seeds=[{SEEDS[0]},{SEEDS[1]}]", *CLI_SHORT, f"run_dir={out}",
+    sp_cli.main(["env=pendulum", "repr=ground_truth", f"seeds=[{SEEDS[0]},{SEEDS[1]}]", *CLI_SHORT, f"run_dir={out}",
              "tensorboard=false", "progress=false"])
     spec = importlib.util.spec_from_file_location("table4", os.path.join(ROOT, "scripts", "table4.py"))
     table4 = importlib.util.module_from_spec(spec)
@@ -154,9 +156,9 @@ def test_population_cli_writes_solo_run_dirs(runs, tmp_path):
     tab = table4.table(found, reps=50)
     assert tab["cells"]["pendulum/ground truth"]["n"] == 2
     # the solo transfer run of a member's config (Brax's train_sac) writes the same files and close numbers
-    from xsrl_jax import transfer
+    from xsrl_jax.transfer import run as transfer
 
-    cfg, = sp.configs(["env=pendulum", "repr=ground_truth", "seeds=[3]", *CLI_SHORT, f"run_dir={tmp_path}/solo",
+    cfg, = sp_cli.configs(["env=pendulum", "repr=ground_truth", "seeds=[3]", *CLI_SHORT, f"run_dir={tmp_path}/solo",
                        "tensorboard=false", "progress=false"])
     solo = transfer.run(cfg)
     pop = json.load(open(out / "ground_truth_s3" / "result.json"))
@@ -167,7 +169,7 @@ def test_population_cli_writes_solo_run_dirs(runs, tmp_path):
     assert pop["gradient_steps"] == solo["gradient_steps"]
     # a finished population is not overwritten silently
     with pytest.raises(SystemExit) as e:
-        sp.main(["env=pendulum", "repr=ground_truth", "seeds=[5,3]", *CLI_SHORT, f"run_dir={out}"])
+        sp_cli.main(["env=pendulum", "repr=ground_truth", "seeds=[5,3]", *CLI_SHORT, f"run_dir={out}"])
     assert e.value.code == 2
 
 
@@ -202,23 +204,23 @@ def test_representation_parameters_are_member_data(runs):
 
 def test_bad_member_lists_are_refused(tmp_path):
     for args, msg in ((["seeds=[]"], "non-empty list"), (["seeds=3"], "non-empty list"),
-                      (["seeds=[0,0]"], "repeats"), (["seeds=[0,x]"], "not non-negative integers"),
+                      (["seeds=[0,0]"], "repeats"), (["seeds=[0,x]"], "is not a seed"),
                       (["seed=1", "seeds=[0,1]"], "either seed= or seeds="),
                       (["repr=xsrl", "repr.run_dir=[a,a]", "seeds=[0]"], "repeats")):
         with pytest.raises(ConfigError, match=msg):
-            sp.configs(args)
+            sp_cli.configs(args)
     with pytest.raises(ConfigError, match="sac.num_envs"):
-        sp.configs(["seeds=[0,1]", "sac.num_envs=0"])
-    cfgs = sp.configs(["seeds=[0,1]", "repr=ground_truth", f"run_dir={tmp_path}"])
+        sp_cli.configs(["seeds=[0,1]", "sac.num_envs=0"])
+    cfgs = sp_cli.configs(["seeds=[0,1]", "repr=ground_truth", f"run_dir={tmp_path}"])
     assert [c["run_dir"] for c in cfgs] == [f"{tmp_path}/ground_truth_s0", f"{tmp_path}/ground_truth_s1"]
     assert [c["seed"] for c in cfgs] == [0, 1]
     # templates pair seed s with run s (a zip, not the product) and name each member's directory
-    zipped = sp.configs(["seeds=[0,1]", "repr=xsrl", f"repr.run_dir={tmp_path}/srl_s{{seed}}",
+    zipped = sp_cli.configs(["seeds=[0,1]", "repr=xsrl", f"repr.run_dir={tmp_path}/srl_s{{seed}}",
                          f"run_dir={tmp_path}/tr/xsrl_s{{seed}}"])
     assert [(c["seed"], c["repr"]["run_dir"], c["run_dir"]) for c in zipped] == [
         (s, f"{tmp_path}/srl_s{s}", f"{tmp_path}/tr/xsrl_s{s}") for s in (0, 1)]
     with pytest.raises(ConfigError, match="per-seed template: give seeds"):
-        sp.configs(["repr=xsrl", f"repr.run_dir={tmp_path}/srl_s{{seed}}"])
+        sp_cli.configs(["repr=xsrl", f"repr.run_dir={tmp_path}/srl_s{{seed}}"])
     with pytest.raises(ConfigError, match="distinct run_dir"):
         sp.run([cfgs[0], dict(cfgs[0])])
 
@@ -226,7 +228,7 @@ def test_bad_member_lists_are_refused(tmp_path):
 def test_members_take_the_members_formulation():
     """A pixel representation's convolutions in a population: ``repr.impl`` as networks.members_impl gives it (on
     CPU ``auto`` -> matmul); an explicit formulation and the state representations are kept."""
-    from xsrl_jax import networks
+    from xsrl_jax import nets as networks
 
     for impl in ("auto", "lax", "fast", "matmul"):
         cfg = {"seed": 0, "repr": {"name": "xsrl", "run_dir": "r", "impl": impl}}

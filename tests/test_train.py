@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 from conftest import XSRL_SMALL, run_leaves, xsrl_config
-from xsrl_jax import evaluate, runs, train
-from xsrl_jax.checkpoint import Checkpointer, CheckpointError
-from xsrl_jax.logging import read_metrics
+from xsrl_jax.cli import evaluate
+from xsrl_jax.training import runs
+from xsrl_jax.training import train_xsrl as train
+from xsrl_jax.training.checkpoint import Checkpointer, CheckpointError
+from xsrl_jax.training.runlog import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTSETS = os.environ["XSRL_TEST_TESTSETS"]  # conftest.py: one per test session

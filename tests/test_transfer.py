@@ -17,8 +17,12 @@ import pytest
 
 import envs_mjx
 from envs_mjx.pendulum import Pendulum
-from xsrl_jax import brax_compat, representations, sac, transfer, xsrl
-from xsrl_jax.representations import ReprEnv, ReprError
+from xsrl_jax.transfer import brax_compat
+from xsrl_jax.transfer import representations
+from xsrl_jax.transfer import sac
+from xsrl_jax.transfer import run as transfer
+from xsrl_jax.algos import xsrl
+from xsrl_jax.transfer.representations import ReprEnv, ReprError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -230,7 +234,7 @@ def test_end_to_end_xsrl_transfer_table4(xsrl_run, tmp_path):
     assert np.isfinite(res["final_score"]) and np.isclose(res["final_score"], want)
     assert np.isclose(res["final_score_normalised"], (res["final_score"] + 312.0) / (894.0 + 312.0))
     assert res["curve"] and res["curve"][-1]["env_steps"] >= 320
-    from xsrl_jax.logging import read_metrics
+    from xsrl_jax.training.runlog import read_metrics
 
     assert any("eval/score" in m for m in read_metrics(str(runs / "pendulum_xsrl_s0")))
     assert os.path.isdir(runs / "pendulum_xsrl_s0" / "policy")

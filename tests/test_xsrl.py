@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from xsrl_jax import xsrl
+from xsrl_jax.algos import xsrl
 
 SPEC = xsrl.Spec(n_stack=3, action_dim=2)
 CFG = xsrl.XSRLConfig(num_envs=4, pi_batch_size=16, min_pi_update=32, epoch_steps=64)
@@ -30,11 +30,11 @@ def _batch(seed: int, B=4):
 def test_schedule_follows_the_original():
     full = xsrl.XSRLConfig()  # 32 agents, two policies: 8 samplings of 16 agents every 64 steps, update every 512
     assert (full.agents_per_policy, full.n_pi_samples, full.pi_sampling, full.pi_update) == (16, 8, 64, 512)
-    maxent = xsrl.algo_config("xsrl_maxent")  # one policy: every 128 steps (the paper's k)
+    maxent = xsrl.algo_preset("xsrl_maxent")  # one policy: every 128 steps (the paper's k)
     assert (maxent.n_pi_samples, maxent.pi_sampling, maxent.pi_update) == (4, 128, 512)
-    assert not xsrl.algo_config("xsrl_random").uses_policy
+    assert not xsrl.algo_preset("xsrl_random").uses_policy
     with pytest.raises(ValueError, match=r"unknown algo 'xsrl_full'.*xsrl_maxent"):
-        xsrl.algo_config("xsrl_full")
+        xsrl.algo_preset("xsrl_full")
 
 
 def test_next_frame_loss_units_and_decrease():
@@ -170,6 +170,6 @@ def test_actions_follow_their_policies_and_stay_in_bounds():
     assert a.shape == (4, 2) and bool(jnp.all(jnp.abs(a) < 1))
     mu, ls = nets.policy.apply(jax.tree.map(lambda x: x[1], st.pi), s[2:])
     np.testing.assert_allclose(np.asarray(a[2:]), np.asarray(jnp.tanh(mu + jnp.exp(ls) * eps[2:])), rtol=1e-6)
-    rnd = xsrl.algo_config("xsrl_random", num_envs=4)
+    rnd = xsrl.algo_preset("xsrl_random", num_envs=4)
     a, _ = xsrl.act(nets, rnd, st, s, jax.random.PRNGKey(6), SPEC.action_dim)
     assert bool(jnp.all(jnp.abs(a) <= 1))

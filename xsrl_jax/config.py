@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 ALGOS = ("xsrl", "xsrl_maxent", "xsrl_random")
-# the convolution formulations of xsrl_jax.networks (``impl``); "auto" picks among the first two per layer
+# the convolution formulations of xsrl_jax.nets (``impl``); "auto" picks among the first two per layer
 IMPLS = ("lax", "fast", "matmul")
 IMAGE_PIXELS = 3 * 64 * 64  # spec 5: RAE pp = prod([3, 64, 64]) / state_dim (not multiplied by n_stack)
 
@@ -95,7 +95,7 @@ PRESETS = {
 }
 
 
-def algo_config(algo: str, **overrides) -> XSRLConfig:
+def algo_preset(algo: str, **overrides) -> XSRLConfig:
     """The original's three runs (spec 0, 4): full XSRL, XSRL-MaxEnt, XSRL-random."""
     if algo not in PRESETS:
         raise ValueError(f"unknown algo {algo!r}; valid algos: {list(PRESETS)}")

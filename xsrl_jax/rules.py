@@ -1,48 +1,24 @@
-"""Config checks of the Hydra CLIs (``xsrl_jax.train``, ``xsrl_jax.rae``, ``xsrl_jax.transfer``), in one place.
-
-The resolved config is checked as a whole before anything is built or written:
+"""The types and ranges of every config key of the programs (``RULES``), and the check of a resolved config
+against them, in one place (a leaf of the package beside :mod:`xsrl_jax.config`, whose defaults it checks):
 
 * every key must be one of the config's own (a ``+key=value`` append is refused as ``key=value`` is; only the
   free-form mappings, e.g. ``env.options``, take new keys, which their consumer checks);
 * every value must have the type of its default (an integer key takes an integer, ...) and lie in its range
-  (``RULES``);
-* the program's own checks follow (``algo`` options, env names and options, devices), turned into the same
-  one-line :class:`ConfigError`.
+  (``RULES``).
 
-:func:`cli` runs a program under Hydra with these checks, prints a refusal or a known failure as one line without a
-traceback (exit status 2 for a refused command, 1 for a failed run), keeps Ctrl-C prompt (:mod:`xsrl_jax.interrupt`)
-and writes the run's log lines to ``<run_dir>/<program>.log`` once the run has started.
+A broken key is one line of :class:`xsrl_jax.errors.ConfigError`. The CLIs check the whole config before anything
+is built or written (``xsrl_jax.cli``), and the programs check theirs again when called from Python.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import logging
-import os
-import shlex
-import sys
 from typing import Any, Callable, Iterable
 
 from xsrl_jax.config import IMPLS
+from xsrl_jax.errors import ConfigError
 
-__all__ = ["ConfigError", "Refusal", "refusal", "validate", "cli", "RULES"]
-
-class ConfigError(ValueError):
-    """A config that is refused before anything is built or written."""
-
-
-class Refusal(Exception):
-    """Marks an error raised before the run touched its run directory (the command is refused, exit status 2)."""
-
-
-_REFUSALS: dict[type, type] = {}
-
-
-def refusal(error_cls: type[Exception]) -> type[Exception]:
-    """``error_cls`` marked as a :class:`Refusal` (still an ``error_cls`` for its callers)."""
-    if error_cls not in _REFUSALS:
-        _REFUSALS[error_cls] = type(error_cls.__name__, (error_cls, Refusal), {"__module__": error_cls.__module__})
-    return _REFUSALS[error_cls]
+__all__ = ["validate", "resolve", "reference_config", "as_config_error", "RULES", "Rule"]
 
 
 # ---------------------------------------------------------------------------------------------------- rules
@@ -225,139 +201,3 @@ def as_config_error(fn: Callable, *args, what: str = "", **kwargs):
         return fn(*args, **kwargs)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{what}{' '.join(str(e).split())}") from None
-
-
-# ------------------------------------------------------------------------------------------------------ CLI
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split()) or type(e).__name__
-
-
-class _RunLog(logging.FileHandler):
-    """``<run_dir>/<program>.log``: the run's log lines, opened only once the run has started (its RunLogger
-    exists), so that a refused command writes nothing; its first line is the command."""
-
-    def __init__(self, run_dir: str, name: str, command: str):
-        super().__init__(os.path.join(run_dir, f"{name}.log"), delay=True, encoding="utf-8")
-        self.run_dir, self.command = os.path.abspath(run_dir), command
-        self.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s", "%Y-%m-%d %H:%M:%S"))
-
-    def emit(self, record) -> None:
-        from xsrl_jax.logging import started
-
-        if not started(self.run_dir):
-            return
-        if self.stream is None:
-            self.stream = self._open()
-            self.stream.write(f"command: {self.command}\n")
-        super().emit(record)
-
-
-def cli(program: str, config_path: str, config_name: str, run: Callable[[dict], Any],
-        checks: Callable[[dict], None] | None = None, report: Callable[[Any], None] | None = None,
-        errors: tuple[type[BaseException], ...] = (), resume_hint: bool = True) -> None:
-    """The Hydra entry point of ``python -m xsrl_jax.<program>``: compose, check (``RULES[program]``, then
-    ``checks(cfg)``), run ``run(cfg)`` interruptibly, print ``report(result)``.
-
-    Refusals (ConfigError, Refusal) print one line and exit with status 2, ``errors`` (a run that failed) one line
-    and status 1; anything else keeps its traceback."""
-    import hydra
-    from hydra.core.hydra_config import HydraConfig
-
-    from xsrl_jax import interrupt
-
-    @hydra.main(config_path=config_path, config_name=config_name, version_base="1.3")
-    def _main(hcfg) -> None:
-        overrides = list(HydraConfig.get().overrides.task)
-        command = " ".join(["python -m", f"xsrl_jax.{program}", *map(shlex.quote, overrides)])
-        try:
-            cfg = resolve(hcfg)
-            validate(cfg, reference_config(config_name, overrides), RULES[program])
-            if checks is not None:
-                checks(cfg)
-        except ConfigError as e:
-            _exit(f"error: {_one_line(e)}", 2)
-        handler = _RunLog(cfg["run_dir"], program, command)
-        handler.setLevel(logging.INFO)
-        console = logging.StreamHandler(sys.stderr)  # warnings of xsrl_jax.* (Hydra's job logging is off)
-        console.setLevel(logging.WARNING)
-        pkg = logging.getLogger("xsrl_jax")
-        pkg.addHandler(handler)
-        pkg.addHandler(console)
-        pkg.setLevel(logging.INFO)
-        hint = None
-        if resume_hint:
-            hint = " ".join(["python -m", f"xsrl_jax.{program}",
-                             *map(shlex.quote, [o for o in overrides if not o.startswith("resume=")]), "resume=true"])
-        try:
-            result = interrupt.run_interruptible(run, cfg, run_dir=cfg["run_dir"], resume_command=hint)
-        except (ConfigError, Refusal) as e:
-            _exit(f"error: {_one_line(e)}", 2)
-        except errors as e:
-            logging.getLogger("xsrl_jax.run").info("failed: %s", _one_line(e))
-            _exit(f"error: {_one_line(e)}", 1)
-        finally:
-            pkg.removeHandler(handler)
-            pkg.removeHandler(console)
-            handler.close()
-        if report is not None:
-            report(result)
-
-    _main()
-
-
-def _exit(msg: str, code: int) -> None:
-    print(msg, file=sys.stderr, flush=True)
-    raise SystemExit(code)
-
-
-# ---------------------------------------------------------------------------------------- the programs' checks
-def _check_env_options(name: str, options: dict, mode: str = "srl") -> None:
-    """The env's own check of its options (names and values), without a VecEnv or anything compiled."""
-    import envs_mjx
-
-    if name in envs_mjx.names():
-        as_config_error(envs_mjx.make, name, mode=mode, what="env.options: ", **options)
-
-
-def check_train(cfg: dict) -> None:
-    """``xsrl_jax.train``: the algo options, the env name and options, the devices."""
-    from xsrl_jax import host, parallel, runs
-
-    name = cfg["env"]["name"]
-    if name not in runs.env_names():
-        raise ConfigError(f"env={name!r} is not valid: env takes one of {runs.env_names()}")
-    as_config_error(runs.algo_config, cfg["algo"], cfg["num_envs"], what="algo: ")
-    if name in host.HOST_ENVS:
-        if cfg["devices"] != 1:
-            raise ConfigError(f"devices={cfg['devices']!r} is not valid for env {name!r}: a host env runs on one "
-                              f"device (devices=1)")
-        return
-    _check_env_options(name, cfg["env"].get("options") or {})
-    as_config_error(parallel.resolve_devices, cfg["devices"], cfg["num_envs"], what="devices: ")
-
-
-def check_rae(cfg: dict) -> None:
-    """``xsrl_jax.rae``: the rae options, the env name and options."""
-    import envs_mjx
-    from xsrl_jax import rae
-
-    name = cfg["env"]["name"]
-    if name not in envs_mjx.names():
-        raise ConfigError(f"env={name!r} is not valid: env takes one of {envs_mjx.names()}")
-    rcfg = as_config_error(rae.rae_config, cfg["rae"], cfg["num_envs"], what="rae: ")
-    starts = envs_mjx.offers(name).random_starts
-    if rcfg.explor and starts is not None and starts.policy and not rcfg.explor_policy:
-        raise ConfigError(f"rae.explor=true on {name} takes half its steps from a ground-truth SAC policy: pass "
-                          f"rae.explor_policy=<run dir of `python -m xsrl_jax.transfer env={name} repr=ground_truth`>")
-    mode = starts.mode if rcfg.explor and starts is not None else "srl"
-    _check_env_options(name, cfg["env"].get("options") or {}, mode)
-
-
-def check_transfer(cfg: dict) -> None:
-    """``xsrl_jax.transfer``: the SAC options and the representation's name."""
-    from xsrl_jax import representations, sac
-
-    as_config_error(sac.sac_config, cfg["sac"], what="sac: ")
-    reprs = representations.REPRS
-    if cfg["repr"].get("name") not in reprs:
-        raise ConfigError(f"repr={cfg['repr'].get('name')!r} is not valid: repr takes one of {list(reprs)}")

@@ -4,7 +4,7 @@ A jitted epoch is one XLA program: Python cannot stop it part-way, and Python ru
 main thread is back from such a call (a compile or an epoch can take minutes). :func:`run_interruptible` therefore
 runs the program in a worker thread and keeps the main thread free for SIGINT: on Ctrl-C the epoch in progress is
 dropped and the process exits at once (status 130), after any checkpoint being written is complete
-(:func:`critical`, which :meth:`xsrl_jax.checkpoint.Checkpointer.save` holds). Every finished epoch was saved when
+(:func:`xsrl_jax.training.critical.critical`, which :meth:`xsrl_jax.training.checkpoint.Checkpointer.save` holds). Every finished epoch was saved when
 it finished, so ``resume=true`` continues from the last one bit for bit; the message names the kept epoch and the
 command. A second Ctrl-C stops at once even during a save (an unfinished save is never read: checkpoints are
 published by an atomic rename).
@@ -12,37 +12,23 @@ published by an atomic rename).
 
 from __future__ import annotations
 
-import contextlib
+import logging
 import os
 import signal
 import sys
 import threading
 from typing import Any, Callable
 
+from xsrl_jax.training.checkpoint import Checkpointer
+from xsrl_jax.training.critical import busy, critical, wait_idle  # noqa: F401 (interrupt.critical)
+from xsrl_jax.training.runlog import flush_open
+
 __all__ = ["critical", "run_interruptible", "INTERRUPTED"]
 
 INTERRUPTED = 130  # the exit status of a process stopped by SIGINT (128 + 2)
-_cond = threading.Condition()
-_busy = 0
-
-
-@contextlib.contextmanager
-def critical():
-    """A section an interrupt lets finish (a checkpoint save): the process exits after it, not during it."""
-    global _busy
-    with _cond:
-        _busy += 1
-    try:
-        yield
-    finally:
-        with _cond:
-            _busy -= 1
-            _cond.notify_all()
 
 
 def _kept(run_dir: str) -> int | None:
-    from xsrl_jax.checkpoint import Checkpointer
-
     try:
         return Checkpointer(os.path.join(run_dir, "checkpoints")).latest_step()
     except Exception:  # noqa: BLE001 - the message only
@@ -68,16 +54,10 @@ def run_interruptible(fn: Callable[[dict], Any], cfg: dict, run_dir: str | None 
         if stopping:  # a second Ctrl-C: now
             os._exit(INTERRUPTED)
         stopping.append(True)
-        import logging
-
-        with _cond:
-            if _busy:
-                print("\ninterrupted: finishing the checkpoint being written (Ctrl-C again to stop now)",
-                      file=sys.stderr, flush=True)
-            while _busy:
-                _cond.wait(0.1)
-        from xsrl_jax.logging import flush_open
-
+        if busy():
+            print("\ninterrupted: finishing the checkpoint being written (Ctrl-C again to stop now)",
+                  file=sys.stderr, flush=True)
+        wait_idle()
         flush_open()
         if run_dir is None:
             msg = "interrupted: stopped"

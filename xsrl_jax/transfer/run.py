@@ -3,8 +3,9 @@
     python -m xsrl_jax.transfer env=pendulum repr=xsrl repr.run_dir=runs/pendulum_xsrl_s0 seed=0
     python -m xsrl_jax.transfer -m env=pendulum repr=ground_truth,position,open_loop,random_network seed=0,1
 
-The representations and the env SAC sees are in :mod:`xsrl_jax.representations`, Brax's SAC and saved policies in
-:mod:`xsrl_jax.sac`; this module is the CLI and the score (spec 6.6, 6.7).
+The representations and the env SAC sees are in :mod:`xsrl_jax.transfer.representations`, Brax's SAC in
+:mod:`xsrl_jax.transfer.sac`; this module is one transfer run and its score (spec 6.6, 6.7); the command is
+:mod:`xsrl_jax.cli.transfer`.
 
 A run directory holds ``config.json``, TensorBoard events and ``metrics.jsonl`` (the learning curve: ``eval/score``
 = the original's score of 10 deterministic episodes), the final policy (``policy/``, Orbax) and ``result.json``
@@ -13,7 +14,6 @@ A run directory holds ``config.json``, TensorBoard events and ``metrics.jsonl`` 
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
@@ -21,9 +21,12 @@ import jax
 import numpy as np
 
 import envs_mjx
-from xsrl_jax import config, runner, runs, sac
-from xsrl_jax.logging import RunLogger
-from xsrl_jax.representations import PIXEL_REPRS, REPRS, Representation, ReprEnv, ReprError, make_repr, make_task_env
+from xsrl_jax.errors import refusal
+from xsrl_jax.training import runner
+from xsrl_jax.training import runs
+from xsrl_jax.transfer import sac
+from xsrl_jax.training.runlog import RunLogger
+from xsrl_jax.transfer.representations import PIXEL_REPRS, REPRS, Representation, ReprEnv, ReprError, make_repr, make_task_env
 
 LABELS = {"xsrl": "XSRL", "xsrl_maxent": "XSRL-MaxEnt", "xsrl_random": "XSRL-random", "rae": "RAE",
           "rae_explor": "RAE-explor", "random_network": "random network", "ground_truth": "ground truth",
@@ -73,7 +76,7 @@ class TransferRun:
         self.run_dir = cfg["run_dir"]
         self.final_episodes = int(cfg.get("final_episodes", 100))
         if os.path.exists(os.path.join(self.run_dir, "result.json")) and not cfg.get("overwrite", False):
-            raise ReprError(f"{self.run_dir} already holds a finished transfer run (result.json); pass "
+            raise refusal(ReprError)(f"{self.run_dir} already holds a finished transfer run (result.json); pass "
                             f"overwrite=true or choose another run_dir")
         self.curve: list[dict] = []
         self.logger = None
@@ -157,27 +160,3 @@ def run(cfg: dict) -> dict:
         return tr.finish(params, final, train_time, eval_time)
     finally:
         tr.close()
-
-
-def register_resolvers() -> None:
-    from omegaconf import OmegaConf
-
-    if not OmegaConf.has_resolver("basename"):
-        OmegaConf.register_new_resolver("basename", lambda p: os.path.basename(os.path.normpath(str(p))) if p else "")
-
-
-def main() -> None:
-    """``python -m xsrl_jax.transfer``: checks, refusals and Ctrl-C in xsrl_jax/cli_config.py."""
-    from envs_mjx import xla_flags
-    from xsrl_jax import cli_config  # cli: call site
-
-    xla_flags.apply()  # the project's XLA flags (envs_mjx/xla_flags.py), before JAX's backend starts
-    config.register()
-    register_resolvers()
-    cli_config.cli("transfer", "conf_transfer", "config", run, checks=cli_config.check_transfer, errors=(ReprError,),
-                   resume_hint=False, report=lambda r: print(json.dumps(
-                       {k: v for k, v in r.items() if k not in ("curve", "final_scores")}, indent=1)))
-
-
-if __name__ == "__main__":
-    main()

@@ -16,19 +16,14 @@ from typing import Any, Callable
 import jax
 
 import envs_mjx
-from xsrl_jax import config, host, xsrl
-from xsrl_jax.checkpoint import Checkpointer, CheckpointError, template
+from xsrl_jax import config
+from xsrl_jax.training import host
+from xsrl_jax.algos import xsrl
+from xsrl_jax.errors import CheckpointError, NotARunDir, ReprError  # noqa: F401 (runs.ReprError)
+from xsrl_jax.training.checkpoint import Checkpointer, template
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"
-
-
-class ReprError(ValueError):
-    """A run directory that cannot be used: missing, of another kind, env or size, without a checkpoint, ..."""
-
-
-class NotARunDir(ReprError, FileNotFoundError):
-    """A path that is no run directory (missing, or without config.json)."""
 
 
 # ------------------------------------------------------------------------------------------------------- writing
@@ -119,7 +114,7 @@ def on_host(name: str) -> bool:
 
 
 def make_env(env_cfg: dict, num_envs: int, seed: int = 0):
-    """A ``VecEnv`` of a JAX env, or a :class:`xsrl_jax.host.HostEnv` (PyBullet; agent i seeded
+    """A ``VecEnv`` of a JAX env, or a :class:`xsrl_jax.training.host.HostEnv` (PyBullet; agent i seeded
     ``seed + i + 1`` as the original)."""
     name = env_cfg["name"]
     if name not in env_names():

@@ -26,9 +26,11 @@ import numpy as np
 from brax.envs.base import Env, State
 
 import envs_mjx
-from xsrl_jax import networks as nw
-from xsrl_jax import rae, runs, xsrl
-from xsrl_jax.runs import ReprError
+from xsrl_jax import nets as nw
+from xsrl_jax.training import train_rae
+from xsrl_jax.training import runs
+from xsrl_jax.algos import xsrl
+from xsrl_jax.training.runs import ReprError
 
 REPRS = ("xsrl", "rae", "random_network", "ground_truth", "position", "open_loop")
 PIXEL_REPRS = ("xsrl", "rae", "random_network")
@@ -143,7 +145,7 @@ def load_xsrl(run_dir: str, env, state_dim: int | None = None, epoch: int | None
 def xsrl_repr(env, run_dir: str, state_dim: int | None = None, epoch: int | None = None,
               impl: str = "auto") -> Representation:
     """spec 6.3: the recurrent phi, one observation behind, reset to phi(o_0, eps, 0) at each episode start. ``impl``:
-    the formulation of phi's convolutions (:mod:`xsrl_jax.networks`; the same parameters whatever the run trained
+    the formulation of phi's convolutions (:mod:`xsrl_jax.nets`; the same parameters whatever the run trained
     with)."""
     _check_impl(impl)  # before anything is restored
     loaded = load_xsrl(run_dir, env, state_dim, epoch)
@@ -170,7 +172,7 @@ def rae_repr(env, run_dir: str, state_dim: int | None = None, epoch: int | None 
              impl: str = "auto") -> Representation:
     """spec 5: RAE's encoder on the current stacked observation; ``impl`` as :func:`xsrl_repr`'s."""
     _check_impl(impl)
-    loaded = rae.load_encoder(run_dir, env, state_dim, epoch, impl)
+    loaded = train_rae.load_encoder(run_dir, env, state_dim, epoch, impl)
     meta = {"run_dir": os.path.abspath(run_dir), "epoch": loaded["epoch"], "state_dim": loaded["state_dim"],
             "explor": loaded["explor"], "impl": impl}
     return _encoder_repr("rae", loaded["encoder"], loaded["params"], loaded["state_dim"], meta)

@@ -25,10 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import compile_cache, runs
-from xsrl_jax.checkpoint import Checkpointer
-from xsrl_jax.logging import RunLogger, RunProgress
-from xsrl_jax.resume import check_resumable  # resume=false|true|auto, the checkpoint's checks
+from xsrl_jax.training import compile_cache
+from xsrl_jax.training import runs
+from xsrl_jax.training.checkpoint import Checkpointer
+from xsrl_jax.training.runlog import RunLogger, RunProgress
+from xsrl_jax.training.resume import check_resumable  # resume=false|true|auto, the checkpoint's checks
 
 
 def quiet_libraries() -> None:

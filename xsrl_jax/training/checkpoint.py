@@ -31,7 +31,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax import ckpt_files as cf
+from xsrl_jax.errors import CheckpointError
+from xsrl_jax.training import ckpt_files as cf
+from xsrl_jax.training.critical import critical
 
 __all__ = ["CheckpointError", "Checkpointer"]
 
@@ -42,10 +44,6 @@ _STATE = "state"
 _TMP_PREFIX = ".tmp-"
 _TRASH_PREFIX = ".trash-"
 _STEP_RE = re.compile(r"^\d+$")
-
-
-class CheckpointError(RuntimeError):
-    """Any failure to save, find, verify or restore a checkpoint."""
 
 
 # ----------------------------------------------------------------------------- checkpointer
@@ -133,9 +131,7 @@ class Checkpointer:
     def save(self, step: int, state, meta: dict | None = None) -> None:
         """Write ``state`` and ``meta`` as checkpoint ``step`` (an existing one with that step is replaced).
 
-        A Ctrl-C of a CLI lets a save in progress finish (``interrupt.critical``)."""
-        from xsrl_jax.interrupt import critical  # cli: call site
-
+        A Ctrl-C of a CLI lets a save in progress finish (:func:`xsrl_jax.training.critical.critical`)."""
         with critical():
             self._save(step, state, meta)
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 import json
 import os
 
-from xsrl_jax.checkpoint import Checkpointer, CheckpointError
-from xsrl_jax.cli_config import refusal
+from xsrl_jax.training.checkpoint import Checkpointer, CheckpointError
+from xsrl_jax.errors import refusal
 
 __all__ = ["check_resumable", "resume_mode"]
 
@@ -43,7 +43,7 @@ def check_resumable(ckpt: Checkpointer, cfg: dict, fingerprint: dict, error_cls=
     """The checkpoint step a run resumes from (None: a fresh start), from the checkpoints' manifests and meta alone,
     so that a refusal comes before anything is compiled or written into the run directory.
 
-    Refusals (all marked :class:`xsrl_jax.cli_config.Refusal`): checkpoints without ``resume=true|auto`` and none
+    Refusals (all marked :class:`xsrl_jax.errors.Refusal`): checkpoints without ``resume=true|auto`` and none
     with ``resume=true`` raise ``error_cls``; a checkpoint of another config and a corrupt newest checkpoint raise
     CheckpointError."""
     mode = resume_mode(cfg)

@@ -23,7 +23,8 @@ import numpy as np
 
 import envs_mjx
 from envs_mjx.base import check_range
-from xsrl_jax import probes, xsrl
+from xsrl_jax.eval import probes
+from xsrl_jax.algos import xsrl
 
 TESTSET_SEED = 115  # spec 8: the original's seed_testDataset
 
@@ -148,7 +149,7 @@ def next_frame_error(nets, phi, omega, testset: dict, n_stack: int) -> jax.Array
     return jnp.mean(errs)
 
 
-# ---------------------------------------------------------------------------------------- probes (xsrl_jax.probes)
+# ---------------------------------------------------------------------------------------- probes (xsrl_jax.eval.probes)
 def measure_names(testset: dict) -> list[str]:
     """The names of the test set's ground-truth components (indices where the env has none listed)."""
     k = testset["measures"].shape[-1]
@@ -192,7 +193,7 @@ def _codes_jit(encoder) -> Callable:
 
 
 def probe_codes(Z: np.ndarray, probeset: dict) -> dict:
-    """:func:`xsrl_jax.probes.probe` of codes ``Z[rollout, step, ...]`` against the probe set's ground truth, held out
+    """:func:`xsrl_jax.eval.probes.probe` of codes ``Z[rollout, step, ...]`` against the probe set's ground truth, held out
     by rollout where it has several (by blocks of steps otherwise)."""
     R, n = probeset["measures"].shape[:2]
     G = probeset["measures"].reshape(R * n, -1)
@@ -201,7 +202,7 @@ def probe_codes(Z: np.ndarray, probeset: dict) -> dict:
 
 
 def probe_xsrl(cfg, spec, phi, probeset: dict) -> dict:
-    """:func:`xsrl_jax.probes.probe` of XSRL's state (``phi`` of config ``cfg``, ``spec``) on a probe set
+    """:func:`xsrl_jax.eval.probes.probe` of XSRL's state (``phi`` of config ``cfg``, ``spec``) on a probe set
     (:func:`load_or_make_probeset`), phi run over each of its rollouts."""
     f = _xsrl_states_jit(cfg, spec)
     obs, acts = probeset["observations"], probeset["actions"]
@@ -210,7 +211,7 @@ def probe_xsrl(cfg, spec, phi, probeset: dict) -> dict:
 
 
 def probe_encoder(encoder, params, probeset: dict) -> dict:
-    """:func:`xsrl_jax.probes.probe` of a feed-forward encoder's code on a probe set."""
+    """:func:`xsrl_jax.eval.probes.probe` of a feed-forward encoder's code on a probe set."""
     f = _codes_jit(encoder)
     return probe_codes(np.stack([np.asarray(f(params, jnp.asarray(o))) for o in probeset["observations"]]), probeset)
 

@@ -1,10 +1,10 @@
 """XSRL on a host env (``envs_bullet.adapter``, e.g. a PyBullet env) stepped in numpy, the same jitted updates.
 
-The training step is the one of :func:`xsrl_jax.xsrl.make_step`, cut at the env: the actions come from the jitted
+The training step is the one of :func:`xsrl_jax.algos.xsrl.make_step`, cut at the env: the actions come from the jitted
 ``act``, colliding ones are re-drawn against the env's declared bump test (spec 3.1: the original's rejection loop,
 up to ``max_resample`` rounds), the host env's ``vec`` steps its agents, and the jitted
-:func:`xsrl_jax.xsrl.learn` does everything after the env step. Only the env step, the bump test and the loop over
-steps run in Python. The carry is the same :class:`xsrl_jax.xsrl.Carry` with the current observations (uint8
+:func:`xsrl_jax.algos.xsrl.learn` does everything after the env step. Only the env step, the bump test and the loop over
+steps run in Python. The carry is the same :class:`xsrl_jax.algos.xsrl.Carry` with the current observations (uint8
 pixels) as its ``env_state``; the PyBullet envs' own state (poses, counters, RNGs) is saved beside each checkpoint by
 the trainer, so a killed run resumes exactly.
 """
@@ -19,8 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs_bullet import adapter
-from xsrl_jax import testsets, xsrl
-from xsrl_jax.checkpoint import CheckpointError, template
+from xsrl_jax.eval import testsets
+from xsrl_jax.algos import xsrl
+from xsrl_jax.training.checkpoint import CheckpointError, template
 
 HOST_ENVS = adapter.HOST_ENVS
 HostConfig = adapter.HostConfig
@@ -34,7 +35,7 @@ def make(name: str, num_envs: int, seed: int, options: dict) -> HostEnv:
 
 
 def init_carry(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec, key: jax.Array) -> xsrl.Carry:
-    """As :func:`xsrl_jax.xsrl.init_carry`, with the PyBullet envs reset (their seeds: run seed + i + 1)."""
+    """As :func:`xsrl_jax.algos.xsrl.init_carry`, with the PyBullet envs reset (their seeds: run seed + i + 1)."""
     nets = xsrl.make_nets(cfg, spec)
     st, (_, k_s, k_run) = jax.jit(lambda k: xsrl.init_learner(cfg, spec, k))(key)  # the JAX envs' program
     pixels = jnp.asarray(henv.vec.reset()["pixels"])
@@ -110,7 +111,7 @@ def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
 
 @dataclasses.dataclass(frozen=True)
 class HostPrograms:
-    """A host env's run as the trainer sees every env's (``xsrl_jax.train.Programs``): ``init(key)``,
+    """A host env's run as the trainer sees every env's (``xsrl_jax.training.train_xsrl.Programs``): ``init(key)``,
     ``template(key)`` (a restore target that starts no PyBullet env), ``epoch(carry)``, ``error(phi, omega, testset
     arrays)``, ``testset`` (the JAX test set that evaluates it), ``max_devices`` (1), ``meta()`` (the PyBullet envs'
     own state, saved beside each checkpoint), ``restored(carry, meta, run_dir)`` (their state set back, checked

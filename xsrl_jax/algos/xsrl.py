@@ -21,9 +21,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from xsrl_jax import networks as nw
-from xsrl_jax.config import ALGOS, XSRLConfig, algo_config  # noqa: F401 (xsrl.XSRLConfig, xsrl.algo_config)
-from xsrl_jax.reset_rule import EVENTS, NONE, PI2_BETTER, ResetCounters, reset_decision  # noqa: F401 (EVENTS)
+from xsrl_jax import nets as nw
+from xsrl_jax.config import ALGOS, XSRLConfig, algo_preset  # noqa: F401 (xsrl.XSRLConfig, xsrl.algo_preset)
+from xsrl_jax.algos.reset_rule import EVENTS, NONE, PI2_BETTER, ResetCounters, reset_decision  # noqa: F401 (EVENTS)
 
 Params = Any
 
