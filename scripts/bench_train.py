@@ -4,7 +4,7 @@
     python scripts/bench_train.py --batch 32 256 1024 4096 --steps 512 --json runs/bench/bench_train.json  # GPU
 
 Rates (after compilation; median of ``--repeats`` timed calls of a jitted ``lax.scan`` over ``--steps`` steps):
-- ``train``: XSRL training steps/s (``xsrl.make_step``: act, env step, the (phi, omega) Adam step, the intrinsic
+- ``train``: XSRL training steps/s (``xsrl_epoch.make_step``: act, env step, the (phi, omega) Adam step, the intrinsic
   sampling every ``pi_sampling`` steps and the policy update every ``pi_update`` steps, state resets);
 - ``env``: ``VecEnv.step`` alone with random actions;
 - ``nets``: the (phi, omega) forward + backward + Adam step alone on a fixed batch of B transitions.
@@ -36,6 +36,7 @@ import jax.numpy as jnp
 from xsrl_jax import nets as networks
 from xsrl_jax.populations import xsrl as population
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 
 PRECISIONS = ["default", "float32", "tensorfloat32", "bfloat16"]
 
@@ -47,10 +48,10 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str, members=()
     cfg = xsrl.XSRLConfig(num_envs=batch, impl=impl, pi_batch_size=max(128, batch // 2))
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size)
     t = time.perf_counter()
-    carry = jax.block_until_ready(jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0)))
+    carry = jax.block_until_ready(jax.jit(lambda k: xsrl_epoch.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0)))
     init_s = time.perf_counter() - t
     print(f"  [{name} B={batch}] init_carry (compile + run) {init_s:.1f} s", flush=True)
-    step = xsrl.make_step(venv, cfg, spec)
+    step = xsrl_epoch.make_step(venv, cfg, spec)
 
     @jax.jit
     def train(carry):
@@ -104,8 +105,8 @@ def bench(name: str, batch: int, steps: int, repeats: int, impl: str, members=()
 def bench_population(name, batch, venv, cfg, spec, steps, repeats, members, freeze, t_solo) -> dict:
     """``steps`` training steps of ``members`` members (seeds 0..M-1) as one vmapped, jitted scan (the networks'
     ``impl`` as a population takes it: ``population.members_config``)."""
-    init = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))
-    step = xsrl.make_step(venv, population.members_config(cfg), spec)
+    init = jax.jit(lambda k: xsrl_epoch.init_carry(venv, cfg, spec, k))
+    step = xsrl_epoch.make_step(venv, population.members_config(cfg), spec)
     pop = population.stack([init(jax.random.PRNGKey(i)) for i in range(members)])
 
     def solo(carry, hyper):

@@ -25,6 +25,7 @@ import numpy as np
 
 import envs_mjx
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 
 from benchutil import write_json
 
@@ -66,13 +67,13 @@ def counts(name: str, batch: int) -> dict:
     venv = envs_mjx.make(name, num_envs=batch, check_actions=False)
     cfg = xsrl.XSRLConfig(num_envs=batch, pi_batch_size=max(128, batch // 2) if batch >= 2 else 2)
     spec = xsrl.Spec(n_stack=venv.config.n_stack, action_dim=venv.action_size)
-    carry = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0))
+    carry = jax.jit(lambda k: xsrl_epoch.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0))
     nets = xsrl.make_nets(cfg, spec)
     o = xsrl.pixels_to_input(carry.env_state.obs["pixels"])
     a = jnp.zeros((batch, venv.action_size))
     out = {"srl_update": xla_cost(lambda st: xsrl.srl_update(nets, cfg, spec.n_stack, st, o, carry.s, a, o)[1],
                                   carry.xsrl),
-           "train_step": xla_cost(xsrl.make_step(venv, cfg, spec), carry),
+           "train_step": xla_cost(xsrl_epoch.make_step(venv, cfg, spec), carry),
            "env_step": xla_cost(venv.step, carry.env_state, a)}
     if name != "maze":
         env = venv.env

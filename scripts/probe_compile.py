@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import envs_mjx
 from benchutil import first_call, write_json
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 
 
 def probe(name: str, batch: int, parts: list[str], out: list[dict], write) -> None:
@@ -47,8 +48,8 @@ def probe(name: str, batch: int, parts: list[str], out: list[dict], write) -> No
     if "net_init" in parts:
         one("net_init", lambda k: xsrl.init(cfg, spec, k), key)
     if "train_step" in parts:
-        carry = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(key)
-        one("train_step", xsrl.make_step(venv, cfg, spec), carry)
+        carry = jax.jit(lambda k: xsrl_epoch.init_carry(venv, cfg, spec, k))(key)
+        one("train_step", xsrl_epoch.make_step(venv, cfg, spec), carry)
 
 
 def main() -> None:

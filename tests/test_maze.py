@@ -16,6 +16,7 @@ import envs_mjx
 from envs_mjx import maze as mz
 from xsrl_jax.cli import evaluate
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 
 REFERENCE = Path(__file__).resolve().parent / "data" / "reference"
 HEADINGS = {"east": 0.0, "north": math.pi / 2, "south": -math.pi / 2, "west": math.pi}
@@ -170,8 +171,8 @@ def test_xsrl_resamples_colliding_actions():
     venv = envs_mjx.make("maze", num_envs=4, check_actions=False, start_pos=(5.5, 4.0))  # in the corner
     cfg = xsrl.XSRLConfig(num_envs=4, pi_batch_size=4, min_pi_update=64, epoch_steps=64)
     spec = xsrl.Spec(n_stack=1, action_dim=2)
-    carry = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0))
-    step = jax.jit(xsrl.make_step(venv, cfg, spec))
+    carry = jax.jit(lambda k: xsrl_epoch.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0))
+    step = jax.jit(xsrl_epoch.make_step(venv, cfg, spec))
     bumped = 0
     for _ in range(8):
         carry, logs = step(carry)
@@ -182,7 +183,7 @@ def test_xsrl_resamples_colliding_actions():
     a0 = jnp.array([[1.0, 1.0], [-0.1, 0.0], [0.0, 1.0], [-1.0, -1.0]])
     bumps = lambda a: jax.vmap(venv.env.bump)(carry.env_state, a)  # noqa: E731
     draw = lambda k: (jax.random.uniform(k, (4, 2), minval=-1, maxval=1), jnp.zeros((4, 2)))  # noqa: E731
-    a, _, rounds, left = jax.jit(lambda k: xsrl.resample_bumps(bumps, draw, a0, jnp.zeros((4, 2)), k, 500))(
+    a, _, rounds, left = jax.jit(lambda k: xsrl_epoch.resample_bumps(bumps, draw, a0, jnp.zeros((4, 2)), k, 500))(
         jax.random.PRNGKey(5))
     assert int(left) == 0 and int(rounds) >= 1 and not np.any(np.asarray(bumps(a)))
     ok = ~np.asarray(bumps(a0))

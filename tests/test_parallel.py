@@ -15,13 +15,14 @@ import jax, jax.numpy as jnp, numpy as np
 import envs_mjx
 from xsrl_jax.training import parallel
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 assert len(jax.devices()) == 4, jax.devices()
 B = 4
 venv = envs_mjx.make("maze", num_envs=B, check_actions=False, srl_horizon=6, srl_stagger=3)
 cfg = xsrl.XSRLConfig(num_envs=B, pi_batch_size=4, min_pi_update=8, epoch_steps=16)
 spec = xsrl.Spec(n_stack=1, action_dim=2)
-carry0 = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0))
-epoch = xsrl.make_epoch(venv, cfg, spec)
+carry0 = jax.jit(lambda k: xsrl_epoch.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0))
+epoch = xsrl_epoch.make_epoch(venv, cfg, spec)
 start = jax.tree.map(np.array, carry0.xsrl)  # the epochs donate carry0
 one, logs1 = jax.jit(epoch)(carry0)
 mesh = parallel.make_mesh(parallel.resolve_devices("all", B))

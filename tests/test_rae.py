@@ -22,6 +22,7 @@ from xsrl_jax.transfer import representations
 from xsrl_jax.transfer import sac
 from xsrl_jax.transfer import run as transfer
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 from xsrl_jax.training.runlog import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -152,10 +153,10 @@ def test_maze_random_actions_are_redrawn_until_none_hits_a_wall():
         return jax.random.uniform(k, (4, 2), minval=-1.0, maxval=1.0), jnp.zeros((4, 2))
 
     a0 = jnp.array([[0.5, 0.0], [-0.5, 0.0], [0.9, 0.9], [-0.1, 1.0]])
-    a, _, _, unresolved = xsrl.resample_bumps(bumps, draw, a0, a0, jax.random.PRNGKey(0), 500)
+    a, _, _, unresolved = xsrl_epoch.resample_bumps(bumps, draw, a0, a0, jax.random.PRNGKey(0), 500)
     assert int(unresolved) == 0 and bool(jnp.all(a[:, 0] <= 0)) and bool(jnp.all(jnp.abs(a) <= 1))
     np.testing.assert_array_equal(a[jnp.array([1, 3])], a0[jnp.array([1, 3])])  # the free ones are kept
-    _, _, rounds, unresolved = xsrl.resample_bumps(lambda a: a[:, 0] < 9, draw, a0, a0, jax.random.PRNGKey(0), 3)
+    _, _, rounds, unresolved = xsrl_epoch.resample_bumps(lambda a: a[:, 0] < 9, draw, a0, a0, jax.random.PRNGKey(0), 3)
     assert int(unresolved) == 4 and int(rounds) == 3
     # the maze's RAE-explor: random starts, 50..81-step episodes, bump-free random actions (traced, not compiled)
     cfg = rae.RAEConfig(num_envs=2, epoch_steps=1, explor=True)

@@ -36,6 +36,7 @@ from envs_mjx.wrappers import staggered_horizons
 from xsrl_jax import config
 from xsrl_jax import nets as nw
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 from xsrl_jax.config import RAEConfig
 from xsrl_jax.errors import RAEError
 
@@ -140,7 +141,7 @@ def make_step(venv, cfg: RAEConfig, n_stack: int, policy: Callable | None):
         a = jax.random.uniform(k_act, (cfg.num_envs, A), minval=-1.0, maxval=1.0)
         unresolved = jnp.zeros((), jnp.int32)
         if has_bump:  # spec 3.1/5: uniform actions that would hit a wall are drawn again
-            a, _, _, unresolved = xsrl.resample_bumps(
+            a, _, _, unresolved = xsrl_epoch.resample_bumps(
                 lambda aa: venv.offers.bump(carry.env_state, aa),
                 lambda k: (jax.random.uniform(k, a.shape, minval=-1.0, maxval=1.0), a), a, a, k_bump,
                 MAX_BUMP_TRIES)

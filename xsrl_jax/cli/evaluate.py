@@ -29,6 +29,7 @@ from xsrl_jax.transfer import representations
 from xsrl_jax.training import runs
 from xsrl_jax.transfer import run as transfer
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 from xsrl_jax.eval.testsets import (NOT_IN_TESTSET, TESTSET_SEED, bind_testset, probe_codes, probeset_of,  # noqa: F401
                                encoder_codes, epoch_probes, epoch_probes_encoder, jit_on_testset,
                                load_or_make_probeset, load_or_make_testset, make_testset, measure_names,
@@ -77,7 +78,7 @@ def _evaluate_xsrl(run_dir: str, cfg: dict, epoch: int | None) -> tuple[dict, di
     out = {"run_dir": run_dir, "epoch": run.epoch, "test_next_frame_error": float(err),
            "transitions": int(testset["actions"].shape[0] - 1), "testset": ts_name}
     pixel_env = envs_mjx.make(ts_name, mode="srl", check_actions=False, **ts_options)
-    untrained = jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))[0].phi
+    untrained = jax.jit(lambda k: xsrl_epoch.init_learner(xcfg, spec, k))(jax.random.PRNGKey(int(cfg["seed"])))[0].phi
     ps = probeset_of(cfg, ts_name, ts_options)
     reps = {transfer.LABELS.get(xcfg.algo, xcfg.algo): probe_xsrl(xcfg, spec, run.carry.xsrl.phi, ps),
             "untrained phi": probe_xsrl(xcfg, spec, untrained, ps), **probe_references(ps, pixel_env, xcfg.state_dim)}

@@ -1,8 +1,8 @@
 """Populations: many independent XSRL runs (members = seeds x variants) as one jitted program.
 
-A population carry is the solo :class:`xsrl.Carry` with a leading member axis on every leaf (parameters, optimiser
+A population carry is the solo :class:`xsrl_jax.algos.xsrl_epoch.Carry` with a leading member axis on every leaf (parameters, optimiser
 states, env states, recurrent states, keys). One population epoch is ``jax.vmap`` of the solo epoch
-(:func:`xsrl.make_epoch`) under one ``jax.jit``; member k's initial carry is, bit for bit, the one a solo run seeded
+(:func:`xsrl_jax.algos.xsrl_epoch.make_epoch`) under one ``jax.jit``; member k's initial carry is, bit for bit, the one a solo run seeded
 ``seed_k`` starts from, so member k follows the solo run of its seed: to float32 rounding where both compute the
 same formulas (vmap batches the members' ops, whose sums run in another order; tests/test_population.py states the
 bounds). On CPU, ``impl="auto"`` means every convolution as a matmul in a population
@@ -46,6 +46,7 @@ from xsrl_jax.training import runner
 from xsrl_jax.training import runs
 from xsrl_jax.training import train_xsrl as train
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch as scan
 from xsrl_jax.training.checkpoint import template
 from xsrl_jax.populations.members import check_run_dirs
 from xsrl_jax.training.runlog import Progress
@@ -142,7 +143,7 @@ def xsrl_epoch(venv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> Callable:
 
     def solo(carry, hyper):
         c = dataclasses.replace(cfg, **hyper) if hyper else cfg
-        return xsrl.make_epoch(venv, c, spec)(carry)
+        return scan.make_epoch(venv, c, spec)(carry)
 
     return vmap_epoch(solo, lambda logs: logs["steps"]["loss_next_obs"])
 

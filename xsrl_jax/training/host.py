@@ -1,10 +1,10 @@
 """XSRL on a host env (``envs_bullet.adapter``, e.g. a PyBullet env) stepped in numpy, the same jitted updates.
 
-The training step is the one of :func:`xsrl_jax.algos.xsrl.make_step`, cut at the env: the actions come from the jitted
+The training step is the one of :func:`xsrl_jax.algos.xsrl_epoch.make_step`, cut at the env: the actions come from the jitted
 ``act``, colliding ones are re-drawn against the env's declared bump test (spec 3.1: the original's rejection loop,
 up to ``max_resample`` rounds), the host env's ``vec`` steps its agents, and the jitted
-:func:`xsrl_jax.algos.xsrl.learn` does everything after the env step. Only the env step, the bump test and the loop over
-steps run in Python. The carry is the same :class:`xsrl_jax.algos.xsrl.Carry` with the current observations (uint8
+:func:`xsrl_jax.algos.xsrl_epoch.learn` does everything after the env step. Only the env step, the bump test and the loop over
+steps run in Python. The carry is the same :class:`xsrl_jax.algos.xsrl_epoch.Carry` with the current observations (uint8
 pixels) as its ``env_state``; the PyBullet envs' own state (poses, counters, RNGs) is saved beside each checkpoint by
 the trainer, so a killed run resumes exactly.
 """
@@ -21,6 +21,7 @@ import numpy as np
 from envs_bullet import adapter
 from xsrl_jax.eval import testsets
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 from xsrl_jax.training.checkpoint import CheckpointError, template
 
 HOST_ENVS = adapter.HOST_ENVS
@@ -34,14 +35,14 @@ def make(name: str, num_envs: int, seed: int, options: dict) -> HostEnv:
     return adapter.make(name, num_envs, seed, options)
 
 
-def init_carry(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec, key: jax.Array) -> xsrl.Carry:
-    """As :func:`xsrl_jax.algos.xsrl.init_carry`, with the PyBullet envs reset (their seeds: run seed + i + 1)."""
+def init_carry(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec, key: jax.Array) -> xsrl_epoch.Carry:
+    """As :func:`xsrl_jax.algos.xsrl_epoch.init_carry`, with the PyBullet envs reset (their seeds: run seed + i + 1)."""
     nets = xsrl.make_nets(cfg, spec)
-    st, (_, k_s, k_run) = jax.jit(lambda k: xsrl.init_learner(cfg, spec, k))(key)  # the JAX envs' program
+    st, (_, k_s, k_run) = jax.jit(lambda k: xsrl_epoch.init_learner(cfg, spec, k))(key)  # the JAX envs' program
     pixels = jnp.asarray(henv.vec.reset()["pixels"])
     s0 = jax.jit(lambda st, o, k: xsrl.reset_state(nets, cfg, st.phi, xsrl.pixels_to_input(o), k,
                                                     spec.action_dim))(st, pixels, k_s)
-    return xsrl.Carry(st, pixels, s0, k_run)
+    return xsrl_epoch.Carry(st, pixels, s0, k_run)
 
 
 def testset_of(options: dict, name: str = HOST_ENVS[0]) -> tuple[str, dict]:
@@ -49,15 +50,15 @@ def testset_of(options: dict, name: str = HOST_ENVS[0]) -> tuple[str, dict]:
     return adapter.testset_of(name, options)
 
 
-def carry_template(num_envs: int, cfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> xsrl.Carry:
+def carry_template(num_envs: int, cfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> xsrl_epoch.Carry:
     """Zeros shaped as :func:`init_carry`'s carry, found by tracing: a restore target that starts no PyBullet env."""
     nets = xsrl.make_nets(cfg, spec)
     pixels = jax.ShapeDtypeStruct((num_envs, 3 * spec.n_stack, spec.image_size, spec.image_size), jnp.uint8)
 
     def build(key, o):
-        st, (_, k_s, k_run) = xsrl.init_learner(cfg, spec, key)
+        st, (_, k_s, k_run) = xsrl_epoch.init_learner(cfg, spec, key)
         s0 = xsrl.reset_state(nets, cfg, st.phi, xsrl.pixels_to_input(o), k_s, spec.action_dim)
-        return xsrl.Carry(st, o, s0, k_run)
+        return xsrl_epoch.Carry(st, o, s0, k_run)
 
     return template(build, jax.random.PRNGKey(0), pixels)
 
@@ -74,17 +75,17 @@ def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
         return jax.pure_callback(lambda x: henv.offers.bump(None, np.asarray(x)),
                                  jax.ShapeDtypeStruct((henv.num_envs,), jnp.bool_), a)
 
-    choose = jax.jit(lambda st, s, k_act, k_res: xsrl.choose_actions(nets, cfg, st, s, k_act, k_res, A, bumps))
+    choose = jax.jit(lambda st, s, k_act, k_res: xsrl_epoch.choose_actions(nets, cfg, st, s, k_act, k_res, A, bumps))
 
     @jax.jit
     def learn(st, s, o_t, a, eps, o_next, o_new, done, k):
-        return xsrl.learn(nets, cfg, spec, st, s, px(o_t), a, eps, px(o_next), lambda: px(o_new), done, k)
+        return xsrl_epoch.learn(nets, cfg, spec, st, s, px(o_t), a, eps, px(o_next), lambda: px(o_new), done, k)
 
     end = jax.jit(lambda st, k: xsrl.epoch_end(nets, cfg, st, k))
     explore = henv.offers.exploration
-    visits = jax.jit(lambda xy: xsrl.visit_map(xy, explore.extent, cfg.visit_cell))
+    visits = jax.jit(lambda xy: xsrl_epoch.visit_map(xy, explore.extent, cfg.visit_cell))
 
-    def epoch(carry: xsrl.Carry) -> tuple[xsrl.Carry, dict]:
+    def epoch(carry: xsrl_epoch.Carry) -> tuple[xsrl_epoch.Carry, dict]:
         st, s, pixels, key = carry.xsrl, carry.s, carry.env_state, carry.key
         logs, xys = [], []
         for _ in range(cfg.epoch_steps):
@@ -104,7 +105,7 @@ def make_epoch(henv: HostEnv, cfg: xsrl.XSRLConfig, spec: xsrl.Spec):
         st, elogs = end(st, k)
         elogs = dict(elogs)
         elogs["visits"] = visits(jnp.asarray(np.stack(xys)))
-        return xsrl.Carry(st, pixels, s, key), {"steps": stacked, "epoch": elogs}
+        return xsrl_epoch.Carry(st, pixels, s, key), {"steps": stacked, "epoch": elogs}
 
     return epoch
 
@@ -129,7 +130,7 @@ class HostPrograms:
     def meta(self) -> dict:
         return {"env_state": self.venv.vec.get_state()}
 
-    def restored(self, carry: xsrl.Carry, meta: dict, run_dir: str) -> None:
+    def restored(self, carry: xsrl_epoch.Carry, meta: dict, run_dir: str) -> None:
         if "env_state" not in meta:
             raise CheckpointError(f"checkpoint in {run_dir} has no host env state: cannot resume {self.name}")
         obs = self.venv.vec.set_state(meta["env_state"])

@@ -19,6 +19,7 @@ import envs_mjx
 from xsrl_jax import config
 from xsrl_jax.training import host
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 from xsrl_jax.errors import CheckpointError, NotARunDir, ReprError  # noqa: F401 (runs.ReprError)
 from xsrl_jax.training.checkpoint import Checkpointer, template
 
@@ -169,7 +170,7 @@ def load_xsrl(run_dir: str, epoch: int | None = None,
     else:
         venv = make_env(cfg["env"], num_envs)
         spec = spec_of(venv)
-        target = template(lambda k: xsrl.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
+        target = template(lambda k: xsrl_epoch.init_carry(venv, xcfg, spec, k), jax.random.PRNGKey(0))
         testset = (cfg["env"]["name"], options)
     if check is not None:
         check(cfg, xcfg, spec)

@@ -27,6 +27,7 @@ import numpy as np
 
 from xsrl_jax import rules
 from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
 from xsrl_jax.errors import TrainingError
 from xsrl_jax.eval import testsets
 from xsrl_jax.training import host, parallel, runner, runs
@@ -50,17 +51,17 @@ class Programs:
     testset: tuple[str, dict]  # (env name, options) of the test set
     max_devices: int | None = None  # any number: the agents split over them
 
-    def init(self, key: jax.Array) -> xsrl.Carry:
+    def init(self, key: jax.Array) -> xsrl_epoch.Carry:
         return self.start(*self.learner(key))
 
-    def template(self, key: jax.Array) -> xsrl.Carry:
+    def template(self, key: jax.Array) -> xsrl_epoch.Carry:
         """``init``'s carry as shapes, found by tracing (a restore target)."""
         return template(self.init, key)
 
     def meta(self) -> dict:
         return {}  # the whole env state is in the carry
 
-    def restored(self, carry: xsrl.Carry, meta: dict, run_dir: str) -> None:
+    def restored(self, carry: xsrl_epoch.Carry, meta: dict, run_dir: str) -> None:
         pass
 
     def close(self) -> None:
@@ -88,9 +89,9 @@ def _programs(env_json: str, xcfg: xsrl.XSRLConfig) -> Programs:
     nets = xsrl.make_nets(xcfg, spec)
     return Programs(
         venv=venv,
-        learner=jax.jit(lambda k: xsrl.init_learner(xcfg, spec, k)),
-        start=jax.jit(lambda st, keys: xsrl.start_carry(venv, xcfg, spec, st, keys)),
-        epoch=jax.jit(xsrl.make_epoch(venv, xcfg, spec), donate_argnums=0),
+        learner=jax.jit(lambda k: xsrl_epoch.init_learner(xcfg, spec, k)),
+        start=jax.jit(lambda st, keys: xsrl_epoch.start_carry(venv, xcfg, spec, st, keys)),
+        epoch=jax.jit(xsrl_epoch.make_epoch(venv, xcfg, spec), donate_argnums=0),
         error=jax.jit(lambda phi, omega, ts: testsets.next_frame_error(nets, phi, omega, ts, spec.n_stack)),
         testset=(env_cfg["name"], dict(env_cfg.get("options") or {})))
 
@@ -162,7 +163,7 @@ class XSRLAlgorithm(runner.Algorithm):
 
         def sharded(carry):
             carry = parallel.shard(carry, mesh, num_envs)
-            self.epoch = parallel.jit_epoch(xsrl.make_epoch(self.venv, self.xcfg, self.spec), carry, mesh, num_envs)
+            self.epoch = parallel.jit_epoch(xsrl_epoch.make_epoch(self.venv, self.xcfg, self.spec), carry, mesh, num_envs)
             return carry
 
         self.init = lambda key: sharded(progs.init(key))
@@ -280,7 +281,7 @@ def _epoch_scalars(logs: dict, xcfg: xsrl.XSRLConfig) -> dict[str, float]:
     return out
 
 
-def _reconstruction(carry: xsrl.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> np.ndarray:
+def _reconstruction(carry: xsrl_epoch.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spec) -> np.ndarray:
     """Agent 0: its current observation (top) and the prediction sigmoid(omega(s_t)) made for it (bottom)."""
     nets = xsrl.make_nets(xcfg, spec)
     pred = jax.nn.sigmoid(nets.omega.apply(carry.xsrl.omega, carry.s[:1]))[0]  # [H, W, C]
@@ -288,7 +289,7 @@ def _reconstruction(carry: xsrl.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spec) -
     return runner.reconstruction_image(pixels[0], pred, spec.n_stack)
 
 
-def _policy_video(venv, carry: xsrl.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spec, steps: int) -> np.ndarray:
+def _policy_video(venv, carry: xsrl_epoch.Carry, xcfg: xsrl.XSRLConfig, spec: xsrl.Spec, steps: int) -> np.ndarray:
     """Frames of agent 0 (pi1) over ``steps`` decisions from a fresh episode, uint8[T, 64, 64, 3]."""
     frames = _rollout_frames(venv.env, xcfg, spec, steps)(carry.xsrl, carry.key)
     return np.asarray(frames)
