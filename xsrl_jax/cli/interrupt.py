@@ -1,13 +1,13 @@
 """Ctrl-C for the CLIs: a prompt stop that keeps the last finished epoch.
 
-A jitted epoch is one XLA program: Python cannot stop it part-way, and Python runs a signal handler only once the
-main thread is back from such a call (a compile or an epoch can take minutes). :func:`run_interruptible` therefore
-runs the program in a worker thread and keeps the main thread free for SIGINT: on Ctrl-C the epoch in progress is
-dropped and the process exits at once (status 130), after any checkpoint being written is complete
-(:func:`xsrl_jax.training.critical.critical`, which :meth:`xsrl_jax.training.checkpoint.Checkpointer.save` holds). Every finished epoch was saved when
-it finished, so ``resume=true`` continues from the last one bit for bit; the message names the kept epoch and the
-command. A second Ctrl-C stops at once even during a save (an unfinished save is never read: checkpoints are
-published by an atomic rename).
+A jitted epoch is one XLA program: Python cannot stop it part-way, and Python runs a signal handler only once the main
+thread is back from such a call (a compile or an epoch can take minutes). :func:`run_interruptible` therefore runs the
+program in a worker thread and keeps the main thread free for SIGINT: on Ctrl-C the epoch in progress is dropped and the
+process exits at once (status 130), after any checkpoint being written is complete
+(:func:`xsrl_jax.training.critical.critical`, which :meth:`xsrl_jax.training.checkpoint.Checkpointer.save` holds). Every
+finished epoch was saved when it finished, so ``resume=true`` continues from the last one bit for bit; the message names
+the kept epoch and the command. A second Ctrl-C stops at once even during a save (an unfinished save is never read:
+checkpoints are published by an atomic rename).
 """
 
 from __future__ import annotations

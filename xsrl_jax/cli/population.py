@@ -3,12 +3,13 @@
     python -m xsrl_jax.train env=maze seeds=[0,1,2,3,4] algos=[xsrl,xsrl_maxent,xsrl_random] [key=value ...]
     python -m xsrl_jax.rae env=pendulum seeds=[0,1,2] [rae.explor=[false,true]] [key=value ...]
 
-A list key makes the command a population: its members are the product of the lists (``seeds`` x ``algos``,
-``seeds`` x ``rae.explor``), each the solo run of ``seed=k algo=a`` (``rae.explor=e``) with the other overrides.
-Every member's config is composed and checked as the solo CLI checks it (:mod:`xsrl_jax.rules`: keys, types,
-ranges; :mod:`xsrl_jax.cli.checks`: the program's own) and the list values are checked first (:mod:`xsrl_jax.cli.lists`); a refusal is one line naming the bad value
-and the valid ones (exit status 2), and writes nothing. Members of one program structure train as one vmapped
-program, the structures one after another (:mod:`xsrl_jax.populations.xsrl`, :mod:`xsrl_jax.populations.rae`).
+A list key makes the command a population: its members are the product of the lists (``seeds`` x ``algos``, ``seeds`` x
+``rae.explor``), each the solo run of ``seed=k algo=a`` (``rae.explor=e``) with the other overrides. Every member's
+config is composed and checked as the solo CLI checks it (:mod:`xsrl_jax.rules`: keys, types, ranges;
+:mod:`xsrl_jax.cli.checks`: the program's own) and the list values are checked first (:mod:`xsrl_jax.cli.lists`); a
+refusal is one line naming the bad value and the valid ones (exit status 2), and writes nothing. Members of one program
+structure train as one vmapped program, the structures one after another (:mod:`xsrl_jax.populations.xsrl`,
+:mod:`xsrl_jax.populations.rae`).
 
 Run directories: the solo default (``runs/{env}_{algo}_s{seed}``, RAE ``runs/{env}_rae[_explor]_s{seed}``);
 ``run_dir=DIR``: ``DIR/{algo}_s{seed}``; a ``run_dir`` with ``{env}``, ``{algo}`` or ``{seed}`` in it is a template

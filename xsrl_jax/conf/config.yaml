@@ -4,7 +4,7 @@ defaults:
   - algo: xsrl
   - _self_
   - optional preset: null   # preset=quick: a few minutes on 2 CPU cores
-  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/train.log (xsrl_jax/cli_config.py)
+  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/train.log (xsrl_jax/cli/command.py)
 
 seed: 0
 compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)

@@ -6,7 +6,7 @@ defaults:
   - sac_defaults@sac        # xsrl_jax.config.SACConfig (spec 6.2 where Brax allows)
   - _self_
   - optional preset: null   # preset=quick: tiny budgets for a CPU smoke run
-  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/transfer.log (xsrl_jax/cli_config.py)
+  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/transfer.log (xsrl_jax/cli/command.py)
 
 seed: 0
 compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)

@@ -6,7 +6,7 @@ defaults:
                             # explor, explor_policy, explor_prob, init, impl
   - _self_
   - optional rae_preset: null   # rae_preset=quick: a few minutes on 2 CPU cores
-  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/rae.log (xsrl_jax/cli_config.py)
+  - override hydra/job_logging: none   # the run's log lines go to <run_dir>/rae.log (xsrl_jax/cli/command.py)
 
 seed: 0
 compile_cache: '${oc.env:JAX_COMPILATION_CACHE_DIR,"~/.cache/xsrl_jax/jax"}'   # persistent XLA compilation cache (null: off)

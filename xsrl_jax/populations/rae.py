@@ -1,12 +1,12 @@
 """RAE populations: many independent RAE runs (members = seeds, x ``rae.explor`` variants) as one jitted program.
 
-As XSRL's (:mod:`xsrl_jax.populations.xsrl`): the population carry is the solo :class:`xsrl_jax.algos.rae.Carry` with a leading
-member axis on every leaf (encoder, decoder, their Adam states, env states, keys); one population epoch is
+As XSRL's (:mod:`xsrl_jax.populations.xsrl`): the population carry is the solo :class:`xsrl_jax.algos.rae.Carry` with a
+leading member axis on every leaf (encoder, decoder, their Adam states, env states, keys); one population epoch is
 ``jax.vmap`` of the solo epoch (:func:`xsrl_jax.algos.rae.make_epoch`) under one ``jax.jit``, inactive members selected
-back (:func:`xsrl_jax.populations.xsrl.vmap_epoch`); member k starts from the solo run's initial carry of its seed, bit for
-bit, and follows the solo run to float32 rounding (vmap batches the members' ops, which sum in another order; on
-CPU, as XSRL's, with every convolution as a matmul: ``xsrl_jax.nets.members_impl``; tests/test_population.py
-states the bounds).
+back (:func:`xsrl_jax.populations.xsrl.vmap_epoch`); member k starts from the solo run's initial carry of its seed, bit
+for bit, and follows the solo run to float32 rounding (vmap batches the members' ops, which sum in another order; on
+CPU, as XSRL's, with every convolution as a matmul: ``xsrl_jax.nets.members_impl``; tests/test_population.py states the
+bounds).
 
 Members share a program when their ``rae`` configs are equal (only the seed differs): ``rae.explor`` true and false
 change the env (fixed srl start against the env's random starts and horizons) and the actions (the ground-truth

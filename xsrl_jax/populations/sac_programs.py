@@ -19,10 +19,10 @@ convolutions take the members' formulation (``repr.impl`` through :func:`xsrl_ja
 ``auto`` means matmuls, which vmap over per-member kernels as batched products; XLA CPU's grouped convolutions are
 slower).
 
-Programs (each ``jit(vmap(...))`` over members, compiled once): ``init`` (training state, env, replay buffer,
-keys), ``prefill`` (the warm-up transitions), ``epoch`` (the env and gradient steps between two evaluations, one
-``lax.scan``) and ``evaluate`` (deterministic episodes, as Brax's ``Evaluator``). :func:`xsrl_jax.populations.sac.train` runs
-them as ``brax.training.agents.sac.train`` runs its own and returns each member's parameters and metrics.
+Programs (each ``jit(vmap(...))`` over members, compiled once): ``init`` (training state, env, replay buffer, keys),
+``prefill`` (the warm-up transitions), ``epoch`` (the env and gradient steps between two evaluations, one ``lax.scan``)
+and ``evaluate`` (deterministic episodes, as Brax's ``Evaluator``). :func:`xsrl_jax.populations.sac.train` runs them as
+``brax.training.agents.sac.train`` runs its own and returns each member's parameters and metrics.
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
 """Populations: many independent XSRL runs (members = seeds x variants) as one jitted program.
 
-A population carry is the solo :class:`xsrl_jax.algos.xsrl_epoch.Carry` with a leading member axis on every leaf (parameters, optimiser
-states, env states, recurrent states, keys). One population epoch is ``jax.vmap`` of the solo epoch
-(:func:`xsrl_jax.algos.xsrl_epoch.make_epoch`) under one ``jax.jit``; member k's initial carry is, bit for bit, the one a solo run seeded
-``seed_k`` starts from, so member k follows the solo run of its seed: to float32 rounding where both compute the
-same formulas (vmap batches the members' ops, whose sums run in another order; tests/test_population.py states the
-bounds). On CPU, ``impl="auto"`` means every convolution as a matmul in a population
-(:func:`xsrl_jax.nets.members_impl`: vmapped convolutions become XLA CPU's slow grouped ones) but XLA's
-convolution for some layers in a solo run; there the losses agree as closely, the networks to ~1e-3 after an epoch.
+A population carry is the solo :class:`xsrl_jax.algos.xsrl_epoch.Carry` with a leading member axis on every leaf
+(parameters, optimiser states, env states, recurrent states, keys). One population epoch is ``jax.vmap`` of the solo
+epoch (:func:`xsrl_jax.algos.xsrl_epoch.make_epoch`) under one ``jax.jit``; member k's initial carry is, bit for bit,
+the one a solo run seeded ``seed_k`` starts from, so member k follows the solo run of its seed: to float32 rounding
+where both compute the same formulas (vmap batches the members' ops, whose sums run in another order;
+tests/test_population.py states the bounds). On CPU, ``impl="auto"`` means every convolution as a matmul in a population
+(:func:`xsrl_jax.nets.members_impl`: vmapped convolutions become XLA CPU's slow grouped ones) but XLA's convolution for
+some layers in a solo run; there the losses agree as closely, the networks to ~1e-3 after an epoch.
 
 Members share a program when their configs differ only in data: the seed and the :data:`HYPER` fields of
 ``XSRLConfig`` (learning rates, the state noise of s_0, the reset rule's margin), which enter the epoch as traced

@@ -1,5 +1,5 @@
-"""What :mod:`xsrl_jax.training.checkpoint` writes beside the arrays: leaf specs of the manifest (shape, dtype, kind) and their
-compatibility, exact JSON comparison, and the file utilities of an atomic save (hashes, listings, fsync)."""
+"""What :mod:`xsrl_jax.training.checkpoint` writes beside the arrays: leaf specs of the manifest (shape, dtype, kind)
+and their compatibility, exact JSON comparison, and the file utilities of an atomic save (hashes, listings, fsync)."""
 
 from __future__ import annotations
 

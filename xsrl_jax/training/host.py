@@ -1,12 +1,12 @@
 """XSRL on a host env (``envs_bullet.adapter``, e.g. a PyBullet env) stepped in numpy, the same jitted updates.
 
-The training step is the one of :func:`xsrl_jax.algos.xsrl_epoch.make_step`, cut at the env: the actions come from the jitted
-``act``, colliding ones are re-drawn against the env's declared bump test (spec 3.1: the original's rejection loop,
-up to ``max_resample`` rounds), the host env's ``vec`` steps its agents, and the jitted
-:func:`xsrl_jax.algos.xsrl_epoch.learn` does everything after the env step. Only the env step, the bump test and the loop over
-steps run in Python. The carry is the same :class:`xsrl_jax.algos.xsrl_epoch.Carry` with the current observations (uint8
-pixels) as its ``env_state``; the PyBullet envs' own state (poses, counters, RNGs) is saved beside each checkpoint by
-the trainer, so a killed run resumes exactly.
+The training step is the one of :func:`xsrl_jax.algos.xsrl_epoch.make_step`, cut at the env: the actions come from the
+jitted ``act``, colliding ones are re-drawn against the env's declared bump test (spec 3.1: the original's rejection
+loop, up to ``max_resample`` rounds), the host env's ``vec`` steps its agents, and the jitted
+:func:`xsrl_jax.algos.xsrl_epoch.learn` does everything after the env step. Only the env step, the bump test and the
+loop over steps run in Python. The carry is the same :class:`xsrl_jax.algos.xsrl_epoch.Carry` with the current
+observations (uint8 pixels) as its ``env_state``; the PyBullet envs' own state (poses, counters, RNGs) is saved beside
+each checkpoint by the trainer, so a killed run resumes exactly.
 """
 
 from __future__ import annotations

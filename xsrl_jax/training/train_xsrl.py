@@ -9,8 +9,8 @@ TensorBoard events and ``metrics.jsonl``, reconstructions and policy videos, Orb
 ``summary.json``. ``resume=true`` continues a killed run bit-for-bit from its last checkpoint (``resume=auto``: or
 starts it where there is none); refusals, Ctrl-C and the run's log: :mod:`xsrl_jax.cli.command`.
 
-The epoch loop is :func:`xsrl_jax.training.runner.run`'s; this module supplies XSRL to it (:class:`XSRLAlgorithm`: the jitted
-programs of a JAX env, cached per config, or the host env's epoch; the epoch's scalars; the maze's exploration
+The epoch loop is :func:`xsrl_jax.training.runner.run`'s; this module supplies XSRL to it (:class:`XSRLAlgorithm`: the
+jitted programs of a JAX env, cached per config, or the host env's epoch; the epoch's scalars; the maze's exploration
 record; the discovery-policy video).
 """
 
