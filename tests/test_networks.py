@@ -13,7 +13,7 @@ import pytest
 from jax import lax
 
 from xsrl_jax import nets as N
-from xsrl_jax.nets import conv
+from xsrl_jax.nets import formulations
 from xsrl_jax.algos import xsrl
 
 DN = ("NHWC", "HWIO", "NHWC")
@@ -363,7 +363,7 @@ def test_reformulated_layer_matches_lax(name, xshape, wshape, fast, direct):
 
 
 def test_conv_gap_tap_table():
-    m = conv._tap_table(4, 5)  # input pixel p meets kernel tap u: p - u + 2 in [0, 4)
+    m = formulations._tap_table(4, 5)  # input pixel p meets kernel tap u: p - u + 2 in [0, 4)
     assert m.tolist() == [[1, 1, 1, 0, 0], [1, 1, 1, 1, 0], [0, 1, 1, 1, 1], [0, 0, 1, 1, 1]]
 
 

@@ -2,7 +2,7 @@
 
 Layer shapes, activations and initialisation follow the original PyTorch code (spec section 3.2):
 LeakyReLU(0.2), no normalisation, every layer has a bias, PyTorch-default initialisation (``init="torch"``).
-The convolutional layers take their formulation (``impl``) from :mod:`xsrl_jax.nets.conv`.
+The convolutional layers take their formulation (``impl``) from :mod:`xsrl_jax.nets.formulations`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from xsrl_jax.nets.conv import (KSIZE, conv_gap_lax, conv_gap_linear, conv_s2_im2col, conv_s2_lax,
+from xsrl_jax.nets.formulations import (KSIZE, conv_gap_lax, conv_gap_linear, conv_s2_im2col, conv_s2_lax,
                                 conv_transpose_lax, conv_transpose_subpixel, conv_transpose_subpixel_im2col,
                                 resolve_impl)
 
