@@ -223,3 +223,22 @@ def test_rae_ctrl_c_and_resume_auto(tmp_path, checkpoint_wait):
     s = json.load(open(run_dir / "summary.json"))
     assert kept is not None and s["epochs"] == 4 and len(s["loss_history"]) == 4
     assert "resumed at epoch" in open(run_dir / "rae.log").read() and "Traceback" not in p.stderr
+
+
+def test_every_command_refuses_the_same_way(tmp_path):
+    """One convention (xsrl_jax/cli/command.py): a refused command is one line, exit status 2, whichever command; the
+    list keys of every population command are parsed alike (xsrl_jax/cli/lists.py)."""
+    out = tmp_path / "out"
+    jobs = [("evaluate", ["xsrl_jax.evaluate"], ["usage"]),
+            ("evaluate", ["xsrl_jax.evaluate", f"run_dir={out}", "epoch=x"], ["epoch='x'", "integer >= 0"]),
+            ("sac_population", ["xsrl_jax.sac_population", "seeds=3", f"run_dir={out}"], ["seeds=3", "non-empty list"]),
+            ("sac_population", ["xsrl_jax.sac_population", "seeds=[0,x]", f"run_dir={out}"], ["'x' is not a seed"]),
+            ("train", ["xsrl_jax.train", "seeds=[0,x]", f"run_dir={out}"], ["'x' is not a seed"]),
+            ("train", ["xsrl_jax.train", "seeds=[1,1]", f"run_dir={out}"], ["repeats 1"]),
+            ("rae", ["xsrl_jax.rae", "seed=1", "seeds=[0,1]", f"run_dir={out}"], ["either seed= or seeds="])]
+    p = subprocess.run([sys.executable, "-c", _DRIVER, json.dumps([[prog, argv] for prog, argv, _ in jobs])], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    for (code, err), (_, argv, words) in zip(json.loads(p.stdout.strip().splitlines()[-1]), jobs):
+        _refused(subprocess.CompletedProcess(argv, code, "", err), *words)
+    assert not os.path.exists(out)
