@@ -4,7 +4,7 @@
 
 Trains every (env, method, seed) at a small scale (``--num-envs`` agents, ``--epoch-steps`` steps per epoch,
 ``--epochs`` epochs; the defaults are the quick preset's and fit a CPU) one after another (``--population``: the
-XSRL runs of an env as one ``xsrl_jax.population`` program), or reuses the finished runs under ``--runs``
+XSRL runs of an env as one ``xsrl_jax.populations.xsrl`` program), or reuses the finished runs under ``--runs``
 (``--train-only``: train and stop, so that several processes can share the runs; ``--reuse-only``: train nothing,
 plot the epochs the runs there have probed). The trainers log the probes of their representation every epoch
 (``probe/r2`` in ``metrics.jsonl``, see ``xsrl_jax.eval.probes``). Plots, per env, the held-out ridge R^2 of the
@@ -84,7 +84,7 @@ def run_wall(run_dir: str) -> float | None:
 
 def train_all(jobs: list[tuple[str, dict]], as_population: bool = False) -> dict[str, float]:
     """Trains the unfinished runs of ``jobs`` ((method, config) of one env) one after another, or with
-    ``as_population`` the XSRL ones (both methods, every seed) as one population (``xsrl_jax.population``, one
+    ``as_population`` the XSRL ones (both methods, every seed) as one population (``xsrl_jax.populations.xsrl``, one
     program per structure; on a CPU it is not faster per run than solo runs). Returns the wall time in seconds of
     each part trained (none: all reused)."""
     from xsrl_jax.training import train_rae

@@ -97,7 +97,7 @@ def _fake_gt_policy_run(path):
 
 def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
     with pytest.raises(rae.RAEError, match="rae.explor_policy"):
-        rae.explor_policy("pendulum", rae.RAEConfig(explor=True))
+        train_rae.explor_policy("pendulum", rae.RAEConfig(explor=True))
     policy_dir = _fake_gt_policy_run(tmp_path / "gt_policy")
     run_dir = tmp_path / "pendulum_rae_explor_s0"
     cmd = [sys.executable, "-m", "xsrl_jax.rae", "env=pendulum", "rae_preset=quick", "num_envs=2", "max_epochs=2",
@@ -162,7 +162,7 @@ def test_maze_random_actions_are_redrawn_until_none_hits_a_wall():
     cfg = rae.RAEConfig(num_envs=2, epoch_steps=1, explor=True)
     venv = rae.make_env({"name": "maze"}, cfg)
     assert venv.config.start == "random" and list(venv.horizons) == [50, 81]
-    assert rae.explor_policy("maze", cfg) is None
+    assert train_rae.explor_policy("maze", cfg) is None
     carry = jax.eval_shape(lambda k: rae.init_carry(venv, cfg, k), jax.random.PRNGKey(0))
     _, logs = jax.eval_shape(rae.make_epoch(venv, cfg, venv.config.n_stack), carry)
     assert logs["loss"].shape == (1,) and logs["bump_unresolved"].shape == (1,)
