@@ -30,6 +30,7 @@ from xsrl_jax import nets as nw
 from xsrl_jax.training import train_rae
 from xsrl_jax.training import runs
 from xsrl_jax.algos import xsrl
+from xsrl_jax.config import IMPLS
 from xsrl_jax.training.runs import ReprError
 
 REPRS = ("xsrl", "rae", "random_network", "ground_truth", "position", "open_loop")
@@ -69,7 +70,7 @@ class Representation:
 
 
 def _check_impl(impl: str) -> None:
-    valid = ("auto", *nw.IMPLS)
+    valid = ("auto", *IMPLS)
     if impl not in valid:
         raise ReprError(f"repr.impl={impl!r} is not a formulation of the convolutions; valid: {list(valid)}")
 
