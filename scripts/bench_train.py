@@ -4,14 +4,14 @@
     python scripts/bench_train.py --batch 32 256 1024 4096 --steps 512 --json runs/bench/bench_train.json  # GPU
 
 Rates (after compilation; median of ``--repeats`` timed calls of a jitted ``lax.scan`` over ``--steps`` steps):
-- ``train``: XSRL training steps/s (``xsrl.make_step``: act, env step, the (phi, omega) Adam step, the intrinsic
+- ``train``: XSRL training steps/s (``xsrl_epoch.make_step``: act, env step, the (phi, omega) Adam step, the intrinsic
   sampling every ``pi_sampling`` steps and the policy update every ``pi_update`` steps, state resets);
 - ``env``: ``VecEnv.step`` alone with random actions;
 - ``nets``: the (phi, omega) forward + backward + Adam step alone on a fixed batch of B transitions.
 The timed window starts at step 0, so it contains steps/64 samplings (and, with --steps 512, one policy update).
 
 Populations (``--members 1 4 16 32``): the same ``--steps`` training steps of M independent members (seeds) as one
-jitted ``jax.vmap`` of the training scan (``xsrl_jax.population.vmap_epoch``, frozen members selected back), per
+jitted ``jax.vmap`` of the training scan (``xsrl_jax.populations.xsrl.vmap_epoch``, frozen members selected back), per
 member and for the whole population (steps/s of one member, M times that for the population), next to the solo
 rate; ``--freeze cond`` times a ``lax.cond`` per member instead of the select (under vmap both lower to a select).
 
@@ -50,8 +50,9 @@ import benchutil
 from benchutil import timed
 import jax.numpy as jnp
 
-from xsrl_jax import population, xsrl
+from xsrl_jax.algos import xsrl, xsrl_epoch
 from xsrl_jax.config import IMPLS
+from xsrl_jax.populations import xsrl as population
 
 PRECISIONS = ["default", "float32", "tensorfloat32", "bfloat16"]
 IMPL_CHOICES = ["auto", *IMPLS]
@@ -125,10 +126,10 @@ def bench_solo(tag, venv, cfg, spec, batch, steps, repeats, profile_dir, done, e
     """The solo rates of one config: env alone (the same program for every impl: timed once, kept in
     ``done[env_key]``), networks alone, training (profiled with ``profile_dir``)."""
     t = time.perf_counter()
-    carry = jax.block_until_ready(jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0)))
+    carry = jax.block_until_ready(jax.jit(lambda k: xsrl_epoch.init_carry(venv, cfg, spec, k))(jax.random.PRNGKey(0)))
     init_s = time.perf_counter() - t
     print(f"  [{tag}] init_carry (compile + run) {init_s:.1f} s", flush=True)
-    step = xsrl.make_step(venv, cfg, spec)
+    step = xsrl_epoch.make_step(venv, cfg, spec)
 
     @jax.jit
     def train(carry):
@@ -182,9 +183,9 @@ def bench_solo(tag, venv, cfg, spec, batch, steps, repeats, profile_dir, done, e
 def bench_population(tag, venv, cfg, spec, steps, repeats, members, freeze, t_solo, profile_dir=None) -> dict:
     """``steps`` training steps of ``members`` members (seeds 0..M-1) as one vmapped, jitted scan (the networks'
     ``impl`` as a population takes it: ``population.members_config``); ``vs_solo_time`` None without ``t_solo``."""
-    init = jax.jit(lambda k: xsrl.init_carry(venv, cfg, spec, k))
+    init = jax.jit(lambda k: xsrl_epoch.init_carry(venv, cfg, spec, k))
     mcfg = population.members_config(cfg)
-    step = xsrl.make_step(venv, mcfg, spec)
+    step = xsrl_epoch.make_step(venv, mcfg, spec)
     pop = population.stack([init(jax.random.PRNGKey(i)) for i in range(members)])
 
     def solo(carry, hyper):

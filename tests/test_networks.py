@@ -1,4 +1,4 @@
-"""xsrl_jax.networks: shapes and parameter counts of spec 3.2, PyTorch semantics of every layer (numpy references),
+"""xsrl_jax.nets: shapes and parameter counts of spec 3.2, PyTorch semantics of every layer (numpy references),
 "fast" == "lax" (values and gradients), PyTorch-default initialisation, tanh-Gaussian sampling (spec 3.3)."""
 
 from __future__ import annotations
@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from jax import lax
 
-from xsrl_jax import networks as N
-from xsrl_jax import xsrl
+from xsrl_jax import nets as N
+from xsrl_jax.nets import formulations
+from xsrl_jax.algos import xsrl
 
 DN = ("NHWC", "HWIO", "NHWC")
 
@@ -362,7 +363,7 @@ def test_reformulated_layer_matches_lax(name, xshape, wshape, fast, direct):
 
 
 def test_conv_gap_tap_table():
-    m = N._tap_table(4, 5)  # input pixel p meets kernel tap u: p - u + 2 in [0, 4)
+    m = formulations._tap_table(4, 5)  # input pixel p meets kernel tap u: p - u + 2 in [0, 4)
     assert m.tolist() == [[1, 1, 1, 0, 0], [1, 1, 1, 1, 0], [0, 1, 1, 1, 1], [0, 0, 1, 1, 1]]
 
 

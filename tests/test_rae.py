@@ -16,8 +16,14 @@ import numpy as np
 import optax
 import pytest
 
-from xsrl_jax import rae, representations, sac, transfer, xsrl
-from xsrl_jax.logging import read_metrics
+from xsrl_jax.algos import rae
+from xsrl_jax.training import train_rae
+from xsrl_jax.transfer import representations
+from xsrl_jax.transfer import sac
+from xsrl_jax.transfer import run as transfer
+from xsrl_jax.algos import xsrl
+from xsrl_jax.algos import xsrl_epoch
+from xsrl_jax.training.runlog import read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -91,7 +97,7 @@ def _fake_gt_policy_run(path):
 
 def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
     with pytest.raises(rae.RAEError, match="rae.explor_policy"):
-        rae.explor_policy("pendulum", rae.RAEConfig(explor=True))
+        train_rae.explor_policy("pendulum", rae.RAEConfig(explor=True))
     policy_dir = _fake_gt_policy_run(tmp_path / "gt_policy")
     run_dir = tmp_path / "pendulum_rae_explor_s0"
     cmd = [sys.executable, "-m", "xsrl_jax.rae", "env=pendulum", "rae_preset=quick", "num_envs=2", "max_epochs=2",
@@ -116,7 +122,7 @@ def test_rae_explor_cli_and_its_encoder_as_representation(tmp_path):
                for d in (run_dir, cut)]
     assert len(untimed[0]) == 2 and untimed[0] == untimed[1]
     env = representations.make_task_env("pendulum")
-    a, b = rae.load_encoder(str(run_dir), env), rae.load_encoder(str(cut), env)
+    a, b = train_rae.load_encoder(str(run_dir), env), train_rae.load_encoder(str(cut), env)
     assert a["epoch"] == b["epoch"] == 2
     for x, y in zip(jax.tree.leaves(a["params"]), jax.tree.leaves(b["params"])):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -147,16 +153,16 @@ def test_maze_random_actions_are_redrawn_until_none_hits_a_wall():
         return jax.random.uniform(k, (4, 2), minval=-1.0, maxval=1.0), jnp.zeros((4, 2))
 
     a0 = jnp.array([[0.5, 0.0], [-0.5, 0.0], [0.9, 0.9], [-0.1, 1.0]])
-    a, _, _, unresolved = xsrl.resample_bumps(bumps, draw, a0, a0, jax.random.PRNGKey(0), 500)
+    a, _, _, unresolved = xsrl_epoch.resample_bumps(bumps, draw, a0, a0, jax.random.PRNGKey(0), 500)
     assert int(unresolved) == 0 and bool(jnp.all(a[:, 0] <= 0)) and bool(jnp.all(jnp.abs(a) <= 1))
     np.testing.assert_array_equal(a[jnp.array([1, 3])], a0[jnp.array([1, 3])])  # the free ones are kept
-    _, _, rounds, unresolved = xsrl.resample_bumps(lambda a: a[:, 0] < 9, draw, a0, a0, jax.random.PRNGKey(0), 3)
+    _, _, rounds, unresolved = xsrl_epoch.resample_bumps(lambda a: a[:, 0] < 9, draw, a0, a0, jax.random.PRNGKey(0), 3)
     assert int(unresolved) == 4 and int(rounds) == 3
     # the maze's RAE-explor: random starts, 50..81-step episodes, bump-free random actions (traced, not compiled)
     cfg = rae.RAEConfig(num_envs=2, epoch_steps=1, explor=True)
     venv = rae.make_env({"name": "maze"}, cfg)
     assert venv.config.start == "random" and list(venv.horizons) == [50, 81]
-    assert rae.explor_policy("maze", cfg) is None
+    assert train_rae.explor_policy("maze", cfg) is None
     carry = jax.eval_shape(lambda k: rae.init_carry(venv, cfg, k), jax.random.PRNGKey(0))
     _, logs = jax.eval_shape(rae.make_epoch(venv, cfg, venv.config.n_stack), carry)
     assert logs["loss"].shape == (1,) and logs["bump_unresolved"].shape == (1,)
