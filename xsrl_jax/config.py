@@ -9,6 +9,9 @@ import dataclasses
 ALGOS = ("xsrl", "xsrl_maxent", "xsrl_random")
 # the convolution formulations of xsrl_jax.nets (``impl``); "auto" picks among the first two per layer
 IMPLS = ("lax", "fast", "matmul")
+# configs whose compiled programs a process keeps, per kind (solo XSRL, RAE, populations; compiled code of a
+# few MB each on the CPU)
+PROGRAMS_KEPT = 4
 IMAGE_PIXELS = 3 * 64 * 64  # spec 5: RAE pp = prod([3, 64, 64]) / state_dim (not multiplied by n_stack)
 
 

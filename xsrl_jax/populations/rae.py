@@ -31,7 +31,7 @@ from xsrl_jax.algos import rae
 from xsrl_jax.training import train_rae
 from xsrl_jax.populations import xsrl as population
 from xsrl_jax.training import runner
-from xsrl_jax.config import RAEConfig
+from xsrl_jax.config import PROGRAMS_KEPT, RAEConfig
 
 
 def rae_epoch(venv, cfg, n_stack: int, policy=None) -> Callable:
@@ -54,7 +54,7 @@ class Group:
         return population.stack([self.progs.init(k) for k in keys])
 
 
-@functools.lru_cache(maxsize=train_rae.PROGRAMS_KEPT)
+@functools.lru_cache(maxsize=PROGRAMS_KEPT)
 def _group(env_json: str, rcfg: RAEConfig) -> Group:
     progs = train_rae.programs(json.loads(env_json), rcfg)
     epoch = rae_epoch(progs.venv, rcfg, progs.venv.config.n_stack, progs.policy)

@@ -45,7 +45,7 @@ from brax.training.agents.sac import networks as sac_networks
 from brax.training.agents.sac.train import TrainingState
 
 from xsrl_jax.transfer import sac
-from xsrl_jax.config import SACConfig
+from xsrl_jax.config import PROGRAMS_KEPT, SACConfig
 from xsrl_jax.transfer.representations import ReprEnv
 
 
@@ -118,7 +118,6 @@ class Programs:
     steps: Steps
 
 
-PROGRAMS_KEPT = 4  # population programs kept per process (one per distinct program key, SAC config and final episodes)
 _programs: collections.OrderedDict = collections.OrderedDict()
 
 

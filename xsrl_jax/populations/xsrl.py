@@ -48,6 +48,7 @@ from xsrl_jax.training import train_xsrl as train
 from xsrl_jax.algos import xsrl
 from xsrl_jax.algos import xsrl_epoch as scan
 from xsrl_jax.training.checkpoint import template
+from xsrl_jax.config import PROGRAMS_KEPT
 from xsrl_jax.populations.members import check_run_dirs
 from xsrl_jax.training.runlog import Progress
 
@@ -186,7 +187,7 @@ def seed_keys(seeds) -> jax.Array:
 # ------------------------------------------------------------------------------------------- the driver
 
 
-@functools.lru_cache(maxsize=train.PROGRAMS_KEPT)
+@functools.lru_cache(maxsize=PROGRAMS_KEPT)
 def _group(env_json: str, xcfg: xsrl.XSRLConfig) -> Group:
     return xsrl_group(train.programs(json.loads(env_json), xcfg), xcfg)
 

@@ -19,7 +19,7 @@ import envs_mjx
 from xsrl_jax import rules
 from xsrl_jax.algos import xsrl
 from xsrl_jax.algos.rae import init_carry, make_env, make_epoch, make_nets, rae_config, reconstruction_error
-from xsrl_jax.config import RAEConfig
+from xsrl_jax.config import PROGRAMS_KEPT, RAEConfig
 from xsrl_jax.errors import RAEError, ReprError
 from xsrl_jax.eval import testsets
 from xsrl_jax.training import policies, runner, runs
@@ -79,7 +79,6 @@ class Programs:
     error: Callable
 
 
-PROGRAMS_KEPT = 4  # configs whose programs a process keeps (as xsrl_jax.train)
 
 
 def programs(env_cfg: dict, rcfg: RAEConfig) -> Programs:

@@ -26,6 +26,7 @@ import jax
 import numpy as np
 
 from xsrl_jax import rules
+from xsrl_jax.config import PROGRAMS_KEPT
 from xsrl_jax.algos import xsrl
 from xsrl_jax.algos import xsrl_epoch
 from xsrl_jax.errors import TrainingError
@@ -68,7 +69,6 @@ class Programs:
         pass  # cached for the next run of this config
 
 
-PROGRAMS_KEPT = 4  # configs whose programs a process keeps (compiled code of a few MB each on the CPU)
 
 
 def programs(env_cfg: dict, xcfg: xsrl.XSRLConfig) -> Programs:
