@@ -79,16 +79,14 @@ def _summary_writer_class():
     no PyTorch."""
     import sys
 
-    if "tensorboardX.writer" not in sys.modules and "torch" not in sys.modules:
+    mark = "torch" not in sys.modules
+    if mark:
         sys.modules["torch"] = None  # type: ignore[assignment]  # `import torch` raises ImportError
-        try:
-            from tensorboardX import SummaryWriter
-        finally:
-            if sys.modules.get("torch", 0) is None:
-                del sys.modules["torch"]
-        return SummaryWriter
-    from tensorboardX import SummaryWriter
-
+    try:
+        from tensorboardX import SummaryWriter
+    finally:
+        if mark and sys.modules.get("torch", 0) is None:
+            del sys.modules["torch"]
     return SummaryWriter
 
 
